@@ -32,7 +32,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from adaptive_wear import contact_kernel
+from adaptive_wear import contact_kernel, wall_kernel
 from meshing.surface import TriMesh
 
 #: Fraction of the layer thickness beyond which the log law continues linearly, so the
@@ -363,9 +363,18 @@ class Foundation:
 
         Returns depth (k,) mm (NaN off the field) and the femoral unit normal in T (k, 3).
         Newton iterations along the insert normal from d = 0; two are exact to second order
-        in the surface curvature, far below the facet error of the meshes.
+        in the surface curvature, far below the facet error of the meshes. Nodes whose
+        field cell touches an edge wall then get the root search of ``_to_root``.
+
+        With the compiled kernels (``contact_kernel.enabled()``) the same arithmetic runs
+        in ``wall_kernel.penetration``, bit-identical to the numpy code below (the
+        reference path: ``contact_kernel.reference_path()``, ``ADAPTIVE_WEAR_NUMBA=0``).
         """
         nodes = self.nodes() if nodes is None else nodes
+        if iterations >= 1 and contact_kernel.enabled():
+            return wall_kernel.penetration(
+                self.field, rotation, origin, nodes.positions, nodes.normals, iterations=iterations
+            )
         p = (nodes.positions - origin) @ rotation  # R^T (x - o) row-wise
         m = nodes.normals @ rotation
         d = np.zeros(len(p))
