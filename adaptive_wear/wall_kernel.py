@@ -43,8 +43,12 @@ _SEARCH = 3
 _FINAL = 4
 _DONE = 5
 
-# layout of the int work array: state, then three index lists of k entries
+# layout of the int work array: state, then four lists of k entries
 _HEAD = 8
+#: Calls with at most this many nodes ask for the angles of the bracket's points of every
+#: node with the first plain iteration's (``_stage``): 8 angles a node, about the cost of
+#: one round trip at this size; ``contact_kernel.loads`` passes one to four nodes.
+SPECULATE_NODES = 32
 
 
 def _njit(fn):
@@ -104,15 +108,21 @@ def _field_at(qx, qy, qz, th, flat, wall_cell, grid, nx, nt, lay):
 def _stage(p, m, work, istate, flat, wall_cell, params):
     """One stage of the penetration; returns the number of points whose angles it needs next.
 
-    p, m : (k, 3) femoral-frame node positions and normals. work : (31 k,) float, views of
-    d (k,) out, depths mm; grad (k, 3) out, grad g at the nodes' final points, turned into
-    unit normals (femoral frame) at the end; lo, hi, di (k,) of the bracketed nodes; and the
-    -y, -z and sagittal angle (3 rows of 8 k) of the points asked for (the first two written
-    here, the angles by the caller's numpy arctan2). istate : (8 + 4 k,) int: stage,
-    iteration, walled count, bracketed count, plain iterations left, then the walled nodes,
-    the bracketed nodes, their found flags and the per-node walled flags. flat, wall_cell :
-    the padded radius field and its wall-cell flags (``field_grid``); params : ``_params``.
-    Returns 0 when done. (Few arguments: each costs the dispatcher a type check per call.)
+    p, m : (k, 3) femoral-frame node positions and normals. work : (7 k + 3 npts,) float,
+    views of d (k,) out, depths mm; grad (k, 3) out, grad g at the nodes' final points,
+    turned into unit normals (femoral frame) at the end; lo, hi, di (k,) of the bracketed
+    nodes; and the -y, -z and sagittal angle (3 rows of npts = (ntrial + 2) k) of the
+    points asked for (the first two rows written here, the angles by the caller's numpy
+    arctan2 over the first n entries, n the value returned). istate : (8 + 4 k,) int:
+    stage, iteration, walled count, bracketed count, plain iterations left, speculative
+    bracket (see below), then the walled nodes, the bracketed nodes, their found flags and
+    the per-node walled flags. flat, wall_cell : the padded radius field and its wall-cell
+    flags (``field_grid``); params : ``_tables``. Returns 0 when done.
+
+    With at most ``SPECULATE_NODES`` nodes, the bracket's points (the node and its trial
+    depths, which do not depend on the plain iterations) are asked for with the first
+    iteration's, for every node: a round trip fewer for the walled ones (arctan2 is a
+    function of its arguments only, so the angles are the same).
     """
     k = p.shape[0]
     grid = params[:6]
@@ -121,7 +131,8 @@ def _stage(p, m, work, istate, flat, wall_cell, params):
     tol = params[11]
     ntrial = params.shape[0] - 12
     trial = params[12:]
-    npts = (ntrial + 1) * k
+    nt1 = ntrial + 1
+    npts = (ntrial + 2) * k
     d = work[:k]
     grad = work[k : 4 * k].reshape((k, 3))
     lo = work[4 * k : 5 * k]
@@ -132,89 +143,33 @@ def _stage(p, m, work, istate, flat, wall_cell, params):
     il = istate[_HEAD + k : _HEAD + 2 * k]  # bracketed nodes
     fl = istate[_HEAD + 2 * k : _HEAD + 3 * k]  # found flags of the bracketed nodes
     wf = istate[_HEAD + 3 * k : _HEAD + 4 * k]  # walled flag per node
-    stage = istate[0]
-    if stage == _START:
-        for i in range(k):
-            d[i] = 0.0
-            wf[i] = 0
-            pts[0, i] = -(p[i, 1] - 0.0 * m[i, 1])
-            pts[1, i] = -(p[i, 2] - 0.0 * m[i, 2])
-        istate[0] = _PLAIN
-        istate[4] = int(params[9])
-        return k
-    if stage == _PLAIN:
-        # Foundation.penetration's plain iteration at the points p - d m
-        more = istate[4] > 1
-        for i in range(k):
-            di_ = d[i]
-            ev = _field_at(
-                p[i, 0] - di_ * m[i, 0],
-                p[i, 1] - di_ * m[i, 1],
-                p[i, 2] - di_ * m[i, 2],
-                pts[2, i],
-                flat,
-                wall_cell,
-                grid,
-                nx,
-                nt,
-                lay,
-            )
-            grad[i, 0] = ev[1]
-            grad[i, 1] = ev[2]
-            grad[i, 2] = ev[3]
-            if ev[4]:
-                wf[i] = 1
-            slope = ev[1] * m[i, 0] + ev[2] * m[i, 1] + ev[3] * m[i, 2]
-            if not slope < -0.2:
-                slope = np.nan
-            di_ = di_ + ev[0] / slope
-            d[i] = di_
-            if more:
-                pts[0, i] = -(p[i, 1] - di_ * m[i, 1])
-                pts[1, i] = -(p[i, 2] - di_ * m[i, 2])
-        istate[4] -= 1
-        if more:
-            return k
-        nw = 0
-        for i in range(k):
-            if wf[i]:
-                wl[nw] = i
-                nw += 1
-        istate[2] = nw
-        if nw == 0:
-            _unit(grad)
-            istate[0] = _DONE
-            return 0
-        # Foundation._to_root: the gap at the node, then at the bracket's trial depths
-        for j in range(nw):
-            i = wl[j]
-            b = j * (ntrial + 1)
-            pts[0, b] = -p[i, 1]
-            pts[1, b] = -p[i, 2]
-            for t in range(ntrial):
-                tr = trial[t]
-                pts[0, b + 1 + t] = -(p[i, 1] - tr * m[i, 1])
-                pts[1, b + 1 + t] = -(p[i, 2] - tr * m[i, 2])
-        istate[0] = _BRACKET
-        return nw * (ntrial + 1)
-    if stage == _BRACKET:
-        nw = istate[2]
-        nin = 0
-        for j in range(nw):
-            i = wl[j]
-            b = j * (ntrial + 1)
-            ev = _field_at(p[i, 0], p[i, 1], p[i, 2], pts[2, b], flat, wall_cell, grid, nx, nt, lay)
-            if not ev[0] < 0.0:
-                continue  # outside the femur at d = 0 (or off the field): the plain result
-            hi_ = np.nan
-            found = 0
-            for t in range(ntrial):
-                tr = trial[t]
+    while True:
+        stage = istate[0]
+        if stage == _START:
+            for i in range(k):
+                d[i] = 0.0
+                wf[i] = 0
+                pts[0, i] = -(p[i, 1] - 0.0 * m[i, 1])
+                pts[1, i] = -(p[i, 2] - 0.0 * m[i, 2])
+            istate[0] = _PLAIN
+            istate[4] = int(params[9])
+            spec = k <= SPECULATE_NODES
+            istate[5] = 1 if spec else 0
+            if not spec:
+                return k
+            for i in range(k):
+                _bracket_points(p, m, i, k + i * nt1, trial, pts)
+            return k + nt1 * k
+        if stage == _PLAIN:
+            # Foundation.penetration's plain iteration at the points p - d m
+            more = istate[4] > 1
+            for i in range(k):
+                di_ = d[i]
                 ev = _field_at(
-                    p[i, 0] - tr * m[i, 0],
-                    p[i, 1] - tr * m[i, 1],
-                    p[i, 2] - tr * m[i, 2],
-                    pts[2, b + 1 + t],
+                    p[i, 0] - di_ * m[i, 0],
+                    p[i, 1] - di_ * m[i, 1],
+                    p[i, 2] - di_ * m[i, 2],
+                    pts[2, i],
                     flat,
                     wall_cell,
                     grid,
@@ -222,92 +177,165 @@ def _stage(p, m, work, istate, flat, wall_cell, params):
                     nt,
                     lay,
                 )
-                if not ev[0] < 0.0:  # NaN: beyond the wall, outside
-                    hi_ = tr
-                    found = 1
-                    break
-            il[nin] = i
-            fl[nin] = found
-            lo[nin] = 0.0
-            hi[nin] = hi_
-            x = d[i]
-            if not (np.isfinite(x) and x > 0.0 and x < hi_):
-                x = 0.5 * (0.0 + hi_)
-            di[nin] = x
-            nin += 1
-        istate[3] = nin
-        if nin == 0:
+                grad[i, 0] = ev[1]
+                grad[i, 1] = ev[2]
+                grad[i, 2] = ev[3]
+                if ev[4]:
+                    wf[i] = 1
+                slope = ev[1] * m[i, 0] + ev[2] * m[i, 1] + ev[3] * m[i, 2]
+                if not slope < -0.2:
+                    slope = np.nan
+                di_ = di_ + ev[0] / slope
+                d[i] = di_
+                if more:
+                    pts[0, i] = -(p[i, 1] - di_ * m[i, 1])
+                    pts[1, i] = -(p[i, 2] - di_ * m[i, 2])
+            istate[4] -= 1
+            if more:
+                return k
+            nw = 0
+            for i in range(k):
+                if wf[i]:
+                    wl[nw] = i
+                    nw += 1
+            istate[2] = nw
+            if nw == 0:
+                _unit(grad)
+                istate[0] = _DONE
+                return 0
+            istate[0] = _BRACKET
+            if istate[5]:
+                continue  # the bracket's angles came with the first iteration's
+            # Foundation._to_root: the gap at the node, then at the bracket's trial depths
+            for j in range(nw):
+                _bracket_points(p, m, wl[j], j * nt1, trial, pts)
+            return nw * nt1
+        if stage == _BRACKET:
+            nw = istate[2]
+            spec = istate[5] != 0
+            nin = 0
+            for j in range(nw):
+                i = wl[j]
+                b = k + i * nt1 if spec else j * nt1
+                ev = _field_at(
+                    p[i, 0], p[i, 1], p[i, 2], pts[2, b], flat, wall_cell, grid, nx, nt, lay
+                )
+                if not ev[0] < 0.0:
+                    continue  # outside the femur at d = 0 (or off the field): the plain result
+                hi_ = np.nan
+                found = 0
+                for t in range(ntrial):
+                    tr = trial[t]
+                    ev = _field_at(
+                        p[i, 0] - tr * m[i, 0],
+                        p[i, 1] - tr * m[i, 1],
+                        p[i, 2] - tr * m[i, 2],
+                        pts[2, b + 1 + t],
+                        flat,
+                        wall_cell,
+                        grid,
+                        nx,
+                        nt,
+                        lay,
+                    )
+                    if not ev[0] < 0.0:  # NaN: beyond the wall, outside
+                        hi_ = tr
+                        found = 1
+                        break
+                il[nin] = i
+                fl[nin] = found
+                lo[nin] = 0.0
+                hi[nin] = hi_
+                x = d[i]
+                if not (np.isfinite(x) and x > 0.0 and x < hi_):
+                    x = 0.5 * (0.0 + hi_)
+                di[nin] = x
+                nin += 1
+            istate[3] = nin
+            if nin == 0:
+                _unit(grad)
+                istate[0] = _DONE
+                return 0
+            istate[0] = _SEARCH
+            istate[1] = 0
+            _search_points(p, m, il, di, nin, pts)
+            return nin
+        nin = istate[3]
+        if stage == _SEARCH:
+            # Foundation._to_root's safeguarded Newton step, every bracketed node at once
+            finished = True
+            for j in range(nin):
+                i = il[j]
+                x = di[j]
+                ev = _field_at(
+                    p[i, 0] - x * m[i, 0],
+                    p[i, 1] - x * m[i, 1],
+                    p[i, 2] - x * m[i, 2],
+                    pts[2, j],
+                    flat,
+                    wall_cell,
+                    grid,
+                    nx,
+                    nt,
+                    lay,
+                )
+                g = ev[0]
+                if not np.isfinite(g):
+                    g = 1.0
+                if g < 0.0:
+                    lo[j] = x
+                else:
+                    hi[j] = x
+                slope = ev[1] * m[i, 0] + ev[2] * m[i, 1] + ev[3] * m[i, 2]
+                newton = x + g / slope
+                if np.isfinite(newton) and newton > lo[j] and newton < hi[j]:
+                    nxt = newton
+                else:
+                    nxt = 0.5 * (lo[j] + hi[j])
+                done = abs(nxt - x) < tol
+                di[j] = nxt
+                if not (done or fl[j] == 0):
+                    finished = False
+            istate[1] += 1
+            if finished or istate[1] >= max_it:
+                istate[0] = _FINAL
+            _search_points(p, m, il, di, nin, pts)
+            return nin
+        if stage == _FINAL:
+            for j in range(nin):
+                i = il[j]
+                x = di[j]
+                ev = _field_at(
+                    p[i, 0] - x * m[i, 0],
+                    p[i, 1] - x * m[i, 1],
+                    p[i, 2] - x * m[i, 2],
+                    pts[2, j],
+                    flat,
+                    wall_cell,
+                    grid,
+                    nx,
+                    nt,
+                    lay,
+                )
+                d[i] = x if fl[j] else np.nan
+                grad[i, 0] = ev[1]
+                grad[i, 1] = ev[2]
+                grad[i, 2] = ev[3]
             _unit(grad)
             istate[0] = _DONE
-            return 0
-        istate[0] = _SEARCH
-        istate[1] = 0
-        _search_points(p, m, il, di, nin, pts)
-        return nin
-    nin = istate[3]
-    if stage == _SEARCH:
-        finished = True
-        for j in range(nin):
-            i = il[j]
-            x = di[j]
-            ev = _field_at(
-                p[i, 0] - x * m[i, 0],
-                p[i, 1] - x * m[i, 1],
-                p[i, 2] - x * m[i, 2],
-                pts[2, j],
-                flat,
-                wall_cell,
-                grid,
-                nx,
-                nt,
-                lay,
-            )
-            g = ev[0]
-            if not np.isfinite(g):
-                g = 1.0
-            if g < 0.0:
-                lo[j] = x
-            else:
-                hi[j] = x
-            slope = ev[1] * m[i, 0] + ev[2] * m[i, 1] + ev[3] * m[i, 2]
-            newton = x + g / slope
-            if np.isfinite(newton) and newton > lo[j] and newton < hi[j]:
-                nxt = newton
-            else:
-                nxt = 0.5 * (lo[j] + hi[j])
-            done = abs(nxt - x) < tol
-            di[j] = nxt
-            if not (done or fl[j] == 0):
-                finished = False
-        istate[1] += 1
-        if finished or istate[1] >= max_it:
-            istate[0] = _FINAL
-        _search_points(p, m, il, di, nin, pts)
-        return nin
-    if stage == _FINAL:
-        for j in range(nin):
-            i = il[j]
-            x = di[j]
-            ev = _field_at(
-                p[i, 0] - x * m[i, 0],
-                p[i, 1] - x * m[i, 1],
-                p[i, 2] - x * m[i, 2],
-                pts[2, j],
-                flat,
-                wall_cell,
-                grid,
-                nx,
-                nt,
-                lay,
-            )
-            d[i] = x if fl[j] else np.nan
-            grad[i, 0] = ev[1]
-            grad[i, 1] = ev[2]
-            grad[i, 2] = ev[3]
-        _unit(grad)
-        istate[0] = _DONE
         return 0
-    return 0
+
+
+@_njit
+def _bracket_points(p, m, i, b, trial, pts):
+    """-y and -z of node i's point p (the gap at d = 0) and of its trial depths p - t m,
+    at entries b, b + 1, ... of pts (Foundation._to_root's bracket)."""
+    pts[0, b] = -p[i, 1]
+    pts[1, b] = -p[i, 2]
+    for t in range(trial.shape[0]):
+        tr = trial[t]
+        pts[0, b + 1 + t] = -(p[i, 1] - tr * m[i, 1])
+        pts[1, b + 1 + t] = -(p[i, 2] - tr * m[i, 2])
 
 
 @_njit
@@ -331,22 +359,23 @@ def _unit(grad):
         grad[i, 2] = g2 / gn
 
 
-def _params(field, iterations: int) -> np.ndarray:
-    """(grid (6,) of ``field_grid``, nx, nt, EDGE_LAYERS, iterations, EDGE_ITERATIONS,
-    EDGE_GAP_TOLERANCE_MM, EDGE_BRACKET_MM...) as one float array, cached on the field."""
-    cache = getattr(field, "_wall_kernel_params", None)
+def _tables(field, iterations: int) -> tuple:
+    """(flat, wall_cell) of ``field_grid`` and the float parameters of ``_stage``: grid (6,),
+    nx, nt, EDGE_LAYERS, iterations, EDGE_ITERATIONS, EDGE_GAP_TOLERANCE_MM,
+    EDGE_BRACKET_MM (7,); cached on the field."""
+    cache = getattr(field, "_wall_kernel_tables", None)
     if cache is None:
         cache = {}
-        object.__setattr__(field, "_wall_kernel_params", cache)
-    params = cache.get(iterations)
-    if params is None:
+        object.__setattr__(field, "_wall_kernel_tables", cache)
+    tables = cache.get(iterations)
+    if tables is None:
         from adaptive_wear import foundation as fd
 
-        _, _, grid, nx, nt, lay, _ = contact_kernel.field_grid(field)
+        flat, wall_cell, grid, nx, nt, lay, _ = contact_kernel.field_grid(field)
         head = [nx, nt, lay, iterations, fd.EDGE_ITERATIONS, fd.EDGE_GAP_TOLERANCE_MM]
         params = np.array([*grid, *map(float, head), *map(float, fd.EDGE_BRACKET_MM)])
-        cache[iterations] = params
-    return params
+        tables = cache[iterations] = (flat, wall_cell, params)
+    return tables
 
 
 def penetration(field, rotation, origin, positions, normals, *, iterations: int = 2):
@@ -359,15 +388,14 @@ def penetration(field, rotation, origin, positions, normals, *, iterations: int 
     """
     if iterations < 1:
         raise ValueError(f"iterations must be at least 1, got {iterations}")
-    flat, wall_cell = contact_kernel.field_grid(field)[:2]
-    params = _params(field, iterations)
+    flat, wall_cell, params = _tables(field, iterations)
     # numpy's products, the reference's rounding (BLAS kernels may fuse multiply-adds)
     p = (positions - origin) @ rotation
     m = normals @ rotation
     k = len(p)
     if k == 0:
         return np.empty(0), np.empty((0, 3))
-    npts = (len(params) - 11) * k
+    npts = (len(params) - 10) * k
     work = np.empty(7 * k + 3 * npts)
     istate = np.zeros(_HEAD + 4 * k, dtype=np.int64)
     pts = work[7 * k :]
