@@ -82,6 +82,12 @@ FRICTION_SLIP_REGULARISATION_MM = 0.01
 SUBDIVISIONS = (2, 4, 8)
 #: Load continuation of the first step (no converged previous step): fractions of its loads.
 LOAD_FRACTIONS = (0.25, 0.5, 0.75)
+#: Force control starts each step from the equilibrium of a model with the previous step's
+#: contact pressures frozen and the friction exact (``CycleSolver._friction_start``): at
+#: most this many Newton iterations on it, stopping once its residual is below
+#: FRICTION_START_TOLERANCE of the load (it is a start, not the solution).
+FRICTION_START_ITERATIONS = 8
+FRICTION_START_TOLERANCE = 1e-5
 #: A recovery attempt gives up after this many iterations without a better residual (the
 #: first attempt of a step always runs the full max_iterations, as before).
 PATIENCE = 12
@@ -1081,6 +1087,7 @@ class CycleSolver:
         residual = np.zeros(n)
         iterations = np.zeros(n, dtype=int)
         rotating = beta0 is not None
+        self._last_contact = None  # the last accepted solve's contact: _remember_contact
         beta = np.zeros(n)
         slip = np.zeros(n, dtype=bool)
         limit = self._backside_limits(inputs)
@@ -1096,10 +1103,13 @@ class CycleSolver:
             q_prev[free] = q[free]
             # settle the first step twice so its friction sees the converged previous pose
             for _ in range(2):
+                q = self._friction_start(q, step_inputs, 0, q_prev)
                 try:
-                    q, *_ = self.solve_step(q, q_prev, step_inputs, 0)
+                    q, _, _, st, _, _, nodes = self.solve_step(q, q_prev, step_inputs, 0)
+                    self._remember_contact(0, q, q_prev, st, nodes)
                 except ConvergenceError as first:
                     q = self._load_continuation(q, q_prev, step_inputs, first)
+                    self._last_contact = None
                 q_last = _prescribed_pose(step_inputs, n - 1)
                 q_last[free] = q[free]
                 q_prev = q_last
@@ -1125,6 +1135,7 @@ class CycleSolver:
             else:
                 solved = self._solve(inputs, step, poses, q, prev)
             q, res, its, st, force, moment, nodes = solved
+            self._remember_contact(step, q, prev, st, nodes)
             poses[step] = q
             pressure[step, nodes.index] = st.pressure
             forces[step] = force
@@ -1149,6 +1160,7 @@ class CycleSolver:
         # extrapolation, which remains for the steps without a linearisation)
         tangent = self._tangent_guess(inputs, step, poses)
         if tangent is not None:
+            tangent = self._friction_start(tangent, inputs, step, prev)
             guess = tangent.copy()
             miss = self._tangent_miss
             if miss is not None and miss[0] == step - 1 and miss[2] is inputs:
@@ -1160,6 +1172,8 @@ class CycleSolver:
             )
         elif step == 2:
             guess[free] = 2 * poses[step - 1, free] - poses[step - 2, free]
+        elif step == 0:
+            guess = self._friction_start(guess, inputs, step, prev)
         try:
             solved = self.solve_step(guess, prev, inputs, step)
             self._tangent_miss = None if tangent is None else (step, solved[0] - tangent, inputs)
@@ -1174,6 +1188,131 @@ class CycleSolver:
                 return self.solve_step(restart, prev, inputs, step)
             except ConvergenceError:
                 return self._subdivided(prev, inputs, step, first)
+
+    def _remember_contact(self, step, q, q_from, st, nodes) -> None:
+        """Keep the contact of the accepted ``step`` (pose q, friction from ``q_from``) for
+        the next step's friction start: positions, normals (m, 3) and pressure x area (m,)
+        of its m nodes in contact."""
+        c = st.pressure > 0
+        pa = st.pressure[c] * nodes.areas[c]
+        self._last_contact = (
+            step,
+            q.copy(),
+            np.array(q_from, float),
+            nodes.positions[c],
+            nodes.normals[c],
+            pa,
+        )
+
+    def _friction(self, q, q_from, contact, eps_mm, *, stiffness=True):
+        """Generalised friction force (6,) on the femur at pose q, slipping from ``q_from``,
+        with the pressures ``contact`` = (positions, normals, pressure x area) held fixed, and
+        its derivative (6, 6) with respect to a rigid motion (as ``_evaluate``'s numpy path;
+        None when not ``stiffness``)."""
+        x, n, pa = contact
+        rot, org = pose_transform(q, self.origin_T, self.setup.medial_sign)
+        prev = pose_transform(q_from, self.origin_T, self.setup.medial_sign)
+        slip, size, lever, lever_prev, turn = _friction_slips(x, n, org, rot, prev, eps_mm)
+        coef = -self.setup.friction * pa / size
+        load = coef[:, None] * slip
+        gen = np.concatenate([load.sum(axis=0), cross(lever, load).sum(axis=0)])
+        if not stiffness:
+            return gen, None
+        s_hat = slip / size[:, None]
+        k = _friction_stiffness(coef, s_hat, n, lever, lever_prev, turn)
+        # the moment is about the femoral origin: it moves its levers (as in _evaluate)
+        k[3:, :3] += _skew(gen[:3])
+        return gen, k
+
+    def _friction_start(self, guess, inputs, step, q_from):
+        """Refine the start ``guess`` of ``step`` (force control) for the friction.
+
+        The linearised start carries the friction of the step before, whose direction is
+        that of the slip from the step before it; where the motion reverses (flexion, or AP
+        and IE under their loads) the friction turns over and the start is tenths of a degree
+        off, on the saturated side of the regularisation, where Newton's method overshoots
+        (issue 15: 9-16 evaluations in those steps). Here the residual is modelled about the
+        last accepted solve (pose q1, ``_remember_contact``) as
+        K_n (q - q1) + the applied loads' change + B^T (F(q) - F1), K_n its stiffness without
+        its friction part and F the friction of its contact pressures (held fixed) slipping
+        from ``q_from`` to q, exact node by node, and solved by Newton's method with a
+        backtracking line search. The last solve is the step before (q_from = q1), or this
+        step solved against another previous pose (step 0 settling against the end of the
+        cycle). It costs no contact evaluation: numpy over the nodes in contact. The
+        equilibrium solved afterwards is the same; only its start changes.
+        """
+        ref = self._last_contact
+        conv = self._converged
+        if self.setup.friction == 0 or self.setup.control != "force" or ref is None:
+            return guess
+        r_step, q1, q_from1, x, n, pa = ref
+        if conv is None or len(pa) == 0 or conv[2] is not inputs or conv[3] != r_step:
+            return guess
+        if not np.array_equal(conv[0], q1):
+            return guess
+        if r_step == step - 1:
+            if not np.array_equal(q1, q_from):
+                return guess
+        elif r_step != step:
+            return guess
+        free = self.free
+        ms = self.setup.medial_sign
+        contact = (x, n, pa)
+        b = _motion_basis(q1, ms)
+        eps0 = FRICTION_SLIP_REGULARISATION_MM * _step_pct(inputs, r_step)
+        eps = FRICTION_SLIP_REGULARISATION_MM * _step_pct(inputs, step)
+        old, k_old = self._friction(q1, q_from1, contact, eps0)
+        k_n = conv[1] - b.T @ k_old @ b
+        q = guess.copy()
+        d = q - q1
+        d[free] = 0.0
+        g0 = k_n @ d - b.T @ old
+        if r_step != step:
+            g0 += self._applied(q1, inputs, step)[0] - self._applied(q1, inputs, r_step)[0]
+        k_ff = k_n[np.ix_(free, free)]
+        k_fc = k_n[:, free]
+        load = max(float(inputs.axial_force_N[step]), 1.0)
+        limit = STEP_LIMIT[free]
+
+        def model(qf):
+            q[free] = qf
+            gen, kf = self._friction(q, q_from, contact, eps)
+            g = g0 + k_fc @ (qf - q1[free]) + b.T @ gen
+            return g[free], k_ff + (b.T @ kf @ b)[np.ix_(free, free)]
+
+        qf = guess[free].copy()
+        g, h = model(qf)
+        f = self._norm_free(g)
+        for _ in range(FRICTION_START_ITERATIONS):
+            if self._max_free(g) < FRICTION_START_TOLERANCE * load:
+                break
+            dq = _newton_direction(h, g)
+            if not np.isfinite(dq).all():
+                return guess
+            ratio = float((np.abs(dq) / limit).max())
+            if ratio > 1.0:
+                dq /= ratio
+            alpha = 1.0
+            for _ in range(8):
+                g_try, h_try = model(qf + alpha * dq)
+                f_try = self._norm_free(g_try)
+                if f_try < f:
+                    break
+                alpha *= 0.5
+            else:
+                break
+            qf = qf + alpha * dq
+            g, h, f = g_try, h_try, f_try
+        out = guess.copy()
+        out[free] = qf
+        return out
+
+    def _norm_free(self, g_free) -> float:
+        x = g_free * self._residual_scale
+        return math.sqrt(x.dot(x))
+
+    def _max_free(self, g_free) -> float:
+        return float((np.abs(g_free) * self._residual_scale).max())
 
     def _tangent_guess(self, inputs, step, poses):
         """Start of ``step`` from the equilibrium linearised at the step before (or None).
