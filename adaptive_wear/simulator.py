@@ -36,11 +36,10 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from adaptive_wear import contact_kernel
+from adaptive_wear import contact_kernel, solver_kernel
 from adaptive_wear import ligaments as _ligaments
 from adaptive_wear.errors import ConvergenceError
 from adaptive_wear.foundation import (
-    ContactState,
     Foundation,
     NodeSet,
     cross,
@@ -367,10 +366,12 @@ def pose_transform(q: np.ndarray, origin_T: np.ndarray, medial_sign: int):
     cz, sz = math.cos(ie), math.sin(ie)
     cy, sy = math.cos(vv), math.sin(vv)
     cx, sx = math.cos(flex), math.sin(flex)
-    rz = np.array([[cz, -sz, 0.0], [sz, cz, 0.0], [0.0, 0.0, 1.0]])
-    ry = np.array([[cy, 0.0, sy], [0.0, 1.0, 0.0], [-sy, 0.0, cy]])
+    # Rz Ry written out: each of its entries is one product or a plain value, so it is
+    # numpy's rz @ ry exactly (up to the sign of zeros); the product with Rx stays numpy's
+    # (its two-term sums round as BLAS rounds them, which the compiled kernels do not)
+    zy = np.array([[cz * cy, -sz, cz * sy], [sz * cy, cz, sz * sy], [-sy, 0.0, cy]])
     rx = np.array([[1.0, 0.0, 0.0], [0.0, cx, -sx], [0.0, sx, cx]])
-    return rz @ ry @ rx, origin_T + q[3:]  # q[3:] = q[[ML, AP, SI]], a view
+    return zy @ rx, origin_T + q[3:]  # q[3:] = q[[ML, AP, SI]], a view
 
 
 def _motion_basis(q: np.ndarray, medial_sign: int) -> np.ndarray:
@@ -651,6 +652,27 @@ def _newton_direction(h: np.ndarray, res: np.ndarray) -> np.ndarray:
         return np.linalg.lstsq(h, -res, rcond=None)[0]
 
 
+class _KernelState:
+    """The ``ContactState`` of a compiled evaluation (no ``jac``): ``contact`` is formed
+    when first read (the solver reads only ``pressure``; a flatnonzero per evaluation
+    cost several microseconds)."""
+
+    __slots__ = ("depth", "pressure", "dp_dd", "_contact")
+    jac = None
+
+    def __init__(self, depth: np.ndarray, pressure: np.ndarray, dp_dd: np.ndarray):
+        self.depth = depth
+        self.pressure = pressure
+        self.dp_dd = dp_dd
+        self._contact = None
+
+    @property
+    def contact(self) -> np.ndarray:
+        if self._contact is None:
+            self._contact = np.flatnonzero(self.pressure > 0)
+        return self._contact
+
+
 def _after_recovery(first: ConvergenceError, how: str) -> ConvergenceError:
     """The first attempt's error, its message saying which recovery also failed."""
     return ConvergenceError(
@@ -686,6 +708,7 @@ class CycleSolver:
         self._tray_offset = 0.0  # bottom rotation while stuck, rad (force control springs)
         self._slip_torque = None  # applied generalised IE torque while slipping, N.mm
         self._stuck_cache = None  # (beta, inputs, stuck inputs): see _stuck_inputs
+        self._applied_cache = None  # (setup, tray offset, slip torque, parameters)
         self.free = self._slip_free if setup.bearing == "rotating" else self._stick_free
         self.margin = candidate_margin_mm
         # moment residuals are expressed as forces at a lever of MOMENT_LEVER_MM
@@ -734,22 +757,28 @@ class CycleSolver:
         mu = self.setup.friction
         if contact_kernel.enabled():
             # the same sums node by node in compiled loops (contact_kernel); the pose, its
-            # motion basis and the projection too: numpy's per-call cost dominated them
-            rot, org, b = contact_kernel.pose(q, self.origin_T, self.setup.medial_sign)
+            # motion basis, the projection, the basis curvature and the applied loads in
+            # compiled calls too (solver_kernel): numpy's per-call cost dominated them
+            s = self.setup
+            rot, org, b = np.empty((3, 3)), np.empty(3), np.empty((6, 6))
+            contact_kernel._pose(q, self.origin_T, float(s.medial_sign), rot, org, b)
             eps = FRICTION_SLIP_REGULARISATION_MM * _step_pct(inputs, step)
             p, dp, d, gen, kc = contact_kernel.loads(
                 self.foundation, rot, org, nodes, prev, mu, eps
             )
-            st = ContactState(
-                depth=d, pressure=p, dp_dd=dp, contact=np.flatnonzero(p > 0), jac=None
-            )
-            g_q, k_q = contact_kernel.project(b, gen, kc)
-            # in place: g_q and k_q are fresh arrays, and the sums are the same
-            _add_basis_curvature(k_q, q, self.setup.medial_sign, gen)
-            applied, applied_k = self._applied(q, inputs, step)
-            g_q += applied
-            k_q += applied_k
-            return g_q, k_q, st, gen[:3], gen[3:]
+            g_q, k_q = np.empty(6), np.empty((6, 6))
+            ag, ak = np.empty(6), np.empty((6, 6))
+            w, ap_force, ie_torque = self._step_loads(inputs, step)
+            par = self._applied_parameters()
+            if s.ligaments is not None and s.control == "force":
+                solver_kernel._applied(q, par, w, ap_force, ie_torque, ag, ak)
+                _add_ligament_loads(ag, ak, q, s)
+                solver_kernel._finish(b, gen, kc, q, par[0], ag, ak, g_q, k_q)
+            else:
+                solver_kernel._finish_applied(
+                    b, gen, kc, q, par, w, ap_force, ie_torque, ag, ak, g_q, k_q
+                )
+            return g_q, k_q, _KernelState(d, p, dp), gen[:3], gen[3:]
         rot, org = pose_transform(q, self.origin_T, self.setup.medial_sign)
         st = self.foundation.state(rot, org, nodes)
         c = st.contact
@@ -782,9 +811,49 @@ class CycleSolver:
         stiffness = b.T @ kc @ b + _basis_curvature(q, self.setup.medial_sign, gen) + applied_k
         return residual, stiffness, st, force, moment
 
+    def _step_loads(self, inputs: StepInputs, step: int) -> tuple[float, float, float]:
+        """The step's axial force N, AP force N and IE torque N m as the compiled
+        ``solver_kernel._applied`` takes them (0 where the control does not read them)."""
+        w = float(inputs.axial_force_N[step])
+        if self.setup.control != "force":
+            return w, 0.0, 0.0
+        ap = float(inputs.ap_force_N[step])
+        ie = float(inputs.ie_torque_Nm[step]) if self._slip_torque is None else 0.0
+        return w, ap, ie
+
+    def _applied_parameters(self) -> np.ndarray:
+        """``solver_kernel.applied_parameters`` of the current setup and platform state
+        (kept while they stay the same: several hundred evaluations a cycle)."""
+        cached = self._applied_cache
+        if (
+            cached is not None
+            and cached[0] is self.setup
+            and cached[1] == self._tray_offset
+            and cached[2] == self._slip_torque
+        ):
+            return cached[3]
+        s = self.setup
+        par = solver_kernel.applied_parameters(
+            medial_sign=s.medial_sign,
+            load_offset_ml_mm=s.load_offset_ml_mm,
+            force_control=s.control == "force",
+            restraint=s.restraint,
+            tray_offset_rad=self._tray_offset,
+            slip_torque_Nmm=self._slip_torque,
+        )
+        self._applied_cache = (s, self._tray_offset, self._slip_torque, par)
+        return par
+
     def _applied(self, q, inputs: StepInputs, step: int):
         """Applied generalised forces on the femur's pose coordinates and their stiffness."""
         s = self.setup
+        if contact_kernel.enabled():
+            g, k = np.empty(6), np.empty((6, 6))
+            w, ap_force, ie_torque = self._step_loads(inputs, step)
+            solver_kernel._applied(q, self._applied_parameters(), w, ap_force, ie_torque, g, k)
+            if s.ligaments is not None and s.control == "force":
+                _add_ligament_loads(g, k, q, s)
+            return g, k
         g = np.zeros(6)
         k = np.zeros((6, 6))
         w = float(inputs.axial_force_N[step])
@@ -826,12 +895,29 @@ class CycleSolver:
             _add_ligament_loads(g, k, q, s)
         return g, k
 
+    def _direction(self, kmat: np.ndarray, res: np.ndarray) -> np.ndarray:
+        """Newton step over the free coordinates (k,) from the full stiffness (6, 6) and
+        residual (6,): :func:`_newton_direction` of their free rows and columns.
+
+        Compiled (``solver_kernel._free_solve``: no submatrix, no LAPACK call) except on
+        the reference path, with ``solver_kernel.COMPILED_SOLVE`` off, and when the
+        submatrix is singular (the least-squares step, as before)."""
+        free = self.free
+        if contact_kernel.enabled() and solver_kernel.COMPILED_SOLVE:
+            out = np.empty(len(free))
+            if solver_kernel._free_solve(kmat, res, free, out) != solver_kernel.SINGULAR:
+                return out
+        return _newton_direction(kmat[np.ix_(free, free)], res[free])
+
     def _norm(self, residual: np.ndarray) -> float:
         # np.linalg.norm's arithmetic (sqrt of x . x) without its per-call dispatch
         x = residual[self.free] * self._residual_scale
         return math.sqrt(x.dot(x))
 
     def _scaled(self, residual: np.ndarray, load: float) -> float:
+        if contact_kernel.enabled():
+            # the same products and maximum (NaN propagates) in one compiled call
+            return solver_kernel._scaled_max(residual, self.free, self._residual_scale) / load
         # ndarray.max, not np.max: the same reduction (NaN propagates) without the dispatch
         return float((np.abs(residual[self.free]) * self._residual_scale).max()) / load
 
@@ -854,7 +940,6 @@ class CycleSolver:
         """
         free = self.free
         # per-step constants of the Newton loop (free set and its step limits)
-        free_ix = np.ix_(free, free)
         limit_free = STEP_LIMIT[free]
         best, since_best = np.inf, 0
         load = max(float(inputs.axial_force_N[step]), 1.0)
@@ -887,8 +972,7 @@ class CycleSolver:
                 res, kmat, st, force, moment = self._evaluate(q, prev, nodes, inputs, step)
                 merit = self._scaled(res, load)
                 continue
-            h = kmat[free_ix]
-            dq_free = _newton_direction(h, res[free])
+            dq_free = self._direction(kmat, res)
             if not np.isfinite(dq_free).all():
                 # a node whose femoral normal is undefined (the field's edge, e.g. the
                 # trochlear bridge resting on a PS spine) poisons the analytic stiffness
@@ -1340,7 +1424,7 @@ class CycleSolver:
         dq[free] = 0.0
         rhs = k1 @ dq
         rhs += self._applied(q1, inputs, step)[0] - self._applied(q1, inputs, step - 1)[0]
-        step_free = _newton_direction(k1[np.ix_(free, free)], rhs[free])
+        step_free = self._direction(k1, rhs)
         if not np.all(np.isfinite(step_free)):
             return None
         target[free] = q1[free] + step_free
