@@ -20,9 +20,17 @@ follows the reference's order of operations: the points ``p - d m``, the bilinea
 interpolation of ``FemoralField._cell`` / ``evaluate`` / ``gap``, the slopes as
 left-to-right sums of three products (numpy's order for a reduction over 3 entries), the
 iteration of every bracketed node until all of them have converged (a node that converged
-early keeps iterating, as in the reference's vectorised loop), and numpy's own matrix
-products for the frame changes. Compiled with ``error_model="numpy"`` so that a zero slope
-gives inf or NaN as numpy does, instead of raising.
+early keeps iterating, as in the reference's vectorised loop), and the frame changes as
+numpy's matrix products round them: OpenBLAS's kernels fuse the multiply-adds, in an
+order that ``_rows_times`` repeats with LLVM's fma. That is checked once per process
+against numpy's products (``_fused_ok``); where it does not hold (another BLAS), or the
+pose is not a C-ordered float array, numpy's products run around the kernel instead.
+Compiled with ``error_model="numpy"`` so that a zero slope gives inf or NaN as numpy
+does, instead of raising.
+
+Cost (docs/speed.md, "Walled-node root search compiled"): a call is one compiled set-up
+and one compiled stage per evaluation of the field, each after one numpy arctan2, instead
+of a dozen numpy calls per evaluation.
 """
 
 from __future__ import annotations
@@ -68,6 +76,58 @@ def _njit_inline(fn):
     )
 
 
+if numba is not None:
+    from llvmlite import ir
+    from numba.core import types
+    from numba.core.extending import intrinsic
+
+    @intrinsic
+    def _fma(typingctx, a, b, c):
+        """a * b + c rounded once (LLVM's fma: the instruction, or libm's fma without it)."""
+        sig = types.float64(types.float64, types.float64, types.float64)
+
+        def codegen(context, builder, signature, args):
+            f64 = ir.DoubleType()
+            fn = builder.module.declare_intrinsic(
+                "llvm.fma", [f64], ir.FunctionType(f64, [f64] * 3)
+            )
+            return builder.call(fn, args)
+
+        return sig, codegen
+
+else:  # pragma: no cover - the numpy reference path runs without numba
+
+    def _fma(a, b, c):
+        return a * b + c
+
+
+@_njit_inline
+def _rows_times(a0, a1, a2, r, transpose, one_row):
+    """(a0, a1, a2) @ r, or @ r.T, as numpy's matrix product of a (k, 3) array by a (3, 3)
+    one rounds it here (OpenBLAS): each entry fma(a2, r2j, fma(a1, r1j, a0 r0j)), except
+    @ r.T of a single row (k = 1: numpy calls gemv), fma(a2, r2j, fma(a0, r0j, a1 r1j)).
+    ``_fused_ok`` checks both against numpy's products before they are used."""
+    if transpose:
+        b00, b01, b02 = r[0, 0], r[1, 0], r[2, 0]
+        b10, b11, b12 = r[0, 1], r[1, 1], r[2, 1]
+        b20, b21, b22 = r[0, 2], r[1, 2], r[2, 2]
+    else:
+        b00, b01, b02 = r[0, 0], r[0, 1], r[0, 2]
+        b10, b11, b12 = r[1, 0], r[1, 1], r[1, 2]
+        b20, b21, b22 = r[2, 0], r[2, 1], r[2, 2]
+    if transpose and one_row:
+        return (
+            _fma(a2, b20, _fma(a0, b00, a1 * b10)),
+            _fma(a2, b21, _fma(a0, b01, a1 * b11)),
+            _fma(a2, b22, _fma(a0, b02, a1 * b12)),
+        )
+    return (
+        _fma(a2, b20, _fma(a1, b10, a0 * b00)),
+        _fma(a2, b21, _fma(a1, b11, a0 * b01)),
+        _fma(a2, b22, _fma(a1, b12, a0 * b02)),
+    )
+
+
 @_njit_inline
 def _field_at(qx, qy, qz, th, flat, wall_cell, grid, nx, nt, lay):
     """g, grad g (femoral frame) and the edge-wall flag at one point.
@@ -105,26 +165,61 @@ def _field_at(qx, qy, qz, th, flat, wall_cell, grid, nx, nt, lay):
 
 
 @_njit
-def _stage(p, m, work, istate, flat, wall_cell, params):
+def _start(pos, nrm, rot, org, fused, work, pts, istate, params):
+    """Set up a penetration of k nodes; returns the number of points whose angles it needs.
+
+    pos, nrm : (k, 3) tibial-frame node positions and normals, turned here into the femoral
+    frame, p = (x - o) R and m = n R, with numpy's rounding (``_rows_times``) when fused;
+    else they are p and m already (numpy's products, made by the caller). rot (3, 3),
+    org (3,) : the pose. work, pts, istate, params : see ``_stage``.
+    """
+    k = pos.shape[0]
+    p = work[: 3 * k].reshape((k, 3))
+    m = work[3 * k : 6 * k].reshape((k, 3))
+    for i in range(k):
+        if fused:
+            a = _rows_times(
+                pos[i, 0] - org[0], pos[i, 1] - org[1], pos[i, 2] - org[2], rot, False, False
+            )
+            b = _rows_times(nrm[i, 0], nrm[i, 1], nrm[i, 2], rot, False, False)
+            p[i, 0], p[i, 1], p[i, 2] = a[0], a[1], a[2]
+            m[i, 0], m[i, 1], m[i, 2] = b[0], b[1], b[2]
+        else:
+            for j in range(3):
+                p[i, j] = pos[i, j]
+                m[i, j] = nrm[i, j]
+    r = work[13 * k : 13 * k + 9]
+    for a in range(3):
+        for b in range(3):
+            r[3 * a + b] = rot[a, b]
+    istate[0] = _START
+    istate[6] = k
+    istate[7] = 1 if fused else 0
+    return _stage(work, pts, istate, np.empty(0), np.empty(0, dtype=np.bool_), params)
+
+
+@_njit
+def _stage(work, pts, istate, flat, wall_cell, params):
     """One stage of the penetration; returns the number of points whose angles it needs next.
 
-    p, m : (k, 3) femoral-frame node positions and normals. work : (7 k + 3 npts,) float,
-    views of d (k,) out, depths mm; grad (k, 3) out, grad g at the nodes' final points,
-    turned into unit normals (femoral frame) at the end; lo, hi, di (k,) of the bracketed
-    nodes; and the -y, -z and sagittal angle (3 rows of npts = (ntrial + 2) k) of the
-    points asked for (the first two rows written here, the angles by the caller's numpy
-    arctan2 over the first n entries, n the value returned). istate : (8 + 4 k,) int:
-    stage, iteration, walled count, bracketed count, plain iterations left, speculative
-    bracket (see below), then the walled nodes, the bracketed nodes, their found flags and
-    the per-node walled flags. flat, wall_cell : the padded radius field and its wall-cell
-    flags (``field_grid``); params : ``_tables``. Returns 0 when done.
+    work : (13 k + 9,) float, views of p, m (k, 3) femoral-frame node positions and normals;
+    d (k,) out, depths mm; grad (k, 3) out, grad g at the nodes' final points, turned into
+    the femoral unit normals in T at the end; lo, hi, di (k,) of the bracketed nodes; the
+    rotation (9,). pts : (3, npts), npts = (ntrial + 2) k: the -y, -z and sagittal angle of
+    the points asked for (the first two rows written here, the angles by the caller's
+    numpy arctan2 over the first n entries at least, n the value returned). istate :
+    (8 + 4 k,) int: stage, iteration, walled count, bracketed count, plain iterations
+    left, speculative bracket (see below), k, fused products, then the walled nodes, the
+    bracketed nodes, their found flags and the per-node walled flags. flat, wall_cell :
+    the padded radius field and its wall-cell flags (``field_grid``); params : ``_tables``.
+    Returns 0 when done.
 
     With at most ``SPECULATE_NODES`` nodes, the bracket's points (the node and its trial
     depths, which do not depend on the plain iterations) are asked for with the first
     iteration's, for every node: a round trip fewer for the walled ones (arctan2 is a
     function of its arguments only, so the angles are the same).
     """
-    k = p.shape[0]
+    k = istate[6]
     grid = params[:6]
     nx, nt, lay = int(params[6]), int(params[7]), int(params[8])
     max_it = int(params[10])
@@ -132,13 +227,14 @@ def _stage(p, m, work, istate, flat, wall_cell, params):
     ntrial = params.shape[0] - 12
     trial = params[12:]
     nt1 = ntrial + 1
-    npts = (ntrial + 2) * k
-    d = work[:k]
-    grad = work[k : 4 * k].reshape((k, 3))
-    lo = work[4 * k : 5 * k]
-    hi = work[5 * k : 6 * k]
-    di = work[6 * k : 7 * k]
-    pts = work[7 * k : 7 * k + 3 * npts].reshape((3, npts))
+    p = work[: 3 * k].reshape((k, 3))
+    m = work[3 * k : 6 * k].reshape((k, 3))
+    d = work[6 * k : 7 * k]
+    grad = work[7 * k : 10 * k].reshape((k, 3))
+    lo = work[10 * k : 11 * k]
+    hi = work[11 * k : 12 * k]
+    di = work[12 * k : 13 * k]
+    rot = work[13 * k : 13 * k + 9].reshape((3, 3))
     wl = istate[_HEAD : _HEAD + k]  # walled nodes
     il = istate[_HEAD + k : _HEAD + 2 * k]  # bracketed nodes
     fl = istate[_HEAD + 2 * k : _HEAD + 3 * k]  # found flags of the bracketed nodes
@@ -200,7 +296,7 @@ def _stage(p, m, work, istate, flat, wall_cell, params):
                     nw += 1
             istate[2] = nw
             if nw == 0:
-                _unit(grad)
+                _finish(grad, rot, istate[7] != 0)
                 istate[0] = _DONE
                 return 0
             istate[0] = _BRACKET
@@ -253,7 +349,7 @@ def _stage(p, m, work, istate, flat, wall_cell, params):
                 nin += 1
             istate[3] = nin
             if nin == 0:
-                _unit(grad)
+                _finish(grad, rot, istate[7] != 0)
                 istate[0] = _DONE
                 return 0
             istate[0] = _SEARCH
@@ -321,7 +417,7 @@ def _stage(p, m, work, istate, flat, wall_cell, params):
                 grad[i, 0] = ev[1]
                 grad[i, 1] = ev[2]
                 grad[i, 2] = ev[3]
-            _unit(grad)
+            _finish(grad, rot, istate[7] != 0)
             istate[0] = _DONE
         return 0
 
@@ -349,14 +445,20 @@ def _search_points(p, m, il, di, nin, pts):
 
 
 @_njit
-def _unit(grad):
-    """grad / |grad| row-wise, in place (the norm as numpy's sum of three squares)."""
+def _finish(grad, rot, fused):
+    """grad / |grad| row-wise, in place (the norm as numpy's sum of three squares), then
+    turned to the tibial frame (@ R^T) when fused (else the caller does it with numpy)."""
     for i in range(grad.shape[0]):
         g0, g1, g2 = grad[i, 0], grad[i, 1], grad[i, 2]
         gn = math.sqrt(g0 * g0 + g1 * g1 + g2 * g2)
-        grad[i, 0] = g0 / gn
-        grad[i, 1] = g1 / gn
-        grad[i, 2] = g2 / gn
+        g0 = g0 / gn
+        g1 = g1 / gn
+        g2 = g2 / gn
+        if fused:
+            g0, g1, g2 = _rows_times(g0, g1, g2, rot, True, grad.shape[0] == 1)
+        grad[i, 0] = g0
+        grad[i, 1] = g1
+        grad[i, 2] = g2
 
 
 def _tables(field, iterations: int) -> tuple:
@@ -378,6 +480,56 @@ def _tables(field, iterations: int) -> tuple:
     return tables
 
 
+@_njit
+def _products(pos, nrm, rot, org, p, m, nu):
+    """``_rows_times`` over rows (the check of ``_fused_ok``): p = (pos - org) R, m = nrm R,
+    nu = m R^T, all (k, 3) out."""
+    for i in range(pos.shape[0]):
+        a = _rows_times(
+            pos[i, 0] - org[0], pos[i, 1] - org[1], pos[i, 2] - org[2], rot, False, False
+        )
+        b = _rows_times(nrm[i, 0], nrm[i, 1], nrm[i, 2], rot, False, False)
+        c = _rows_times(b[0], b[1], b[2], rot, True, pos.shape[0] == 1)
+        for j in range(3):
+            p[i, j] = a[j]
+            m[i, j] = b[j]
+            nu[i, j] = c[j]
+
+
+_FUSED: list = []
+
+
+def _fused_ok() -> bool:
+    """True when ``_rows_times`` rounds as numpy's matrix products of this process do
+    (checked once, on random rows of 1 to 50,000 nodes and random rotations): then the frame
+    changes run in the kernel, else with numpy around it. Either way the results are the
+    reference's."""
+    if not _FUSED:
+        rng = np.random.default_rng(2026)
+        ok = True
+        for k in (1, 1, 1, 1, 2, 3, 4, 5, 7, 8, 9, 16, 31, 64, 257, 1000, 10000, 50000):
+            pos = rng.normal(size=(k, 3)) * 40.0
+            nrm = rng.normal(size=(k, 3))
+            nrm /= np.linalg.norm(nrm, axis=1)[:, None]
+            org = rng.normal(size=3) * 10.0
+            rot = np.linalg.qr(rng.normal(size=(3, 3)))[0]
+            p, m, nu = np.empty((k, 3)), np.empty((k, 3)), np.empty((k, 3))
+            _products(pos, nrm, rot, org, p, m, nu)
+            ok &= np.array_equal(p, (pos - org) @ rot)
+            ok &= np.array_equal(m, nrm @ rot)
+            ok &= np.array_equal(nu, m @ rot.T)
+        _FUSED.append(bool(ok))
+    return _FUSED[0]
+
+
+_ZERO3 = np.zeros(3)
+_EYE3 = np.eye(3)
+
+
+def _plain(a) -> bool:
+    return a.dtype == np.float64 and a.flags.c_contiguous
+
+
 def penetration(field, rotation, origin, positions, normals, *, iterations: int = 2):
     """``Foundation.penetration`` compiled: depth (k,) mm (NaN off the field, or inside the
     femur with no exit bracketed) and the femoral unit normal in T (k, 3).
@@ -389,24 +541,43 @@ def penetration(field, rotation, origin, positions, normals, *, iterations: int 
     if iterations < 1:
         raise ValueError(f"iterations must be at least 1, got {iterations}")
     flat, wall_cell, params = _tables(field, iterations)
-    # numpy's products, the reference's rounding (BLAS kernels may fuse multiply-adds)
-    p = (positions - origin) @ rotation
-    m = normals @ rotation
-    k = len(p)
+    k = len(positions)
     if k == 0:
         return np.empty(0), np.empty((0, 3))
+    fused = (
+        isinstance(rotation, np.ndarray)
+        and isinstance(origin, np.ndarray)
+        and _plain(rotation)
+        and _plain(origin)
+        and _plain(positions)
+        and _plain(normals)
+        and _fused_ok()
+    )
+    if fused:
+        pos, nrm, rot, org = positions, normals, rotation, origin
+    else:
+        # numpy's products, the reference's own rounding whatever the BLAS
+        pos, nrm = (positions - origin) @ rotation, normals @ rotation
+        rot, org = _EYE3, _ZERO3
     npts = (len(params) - 10) * k
-    work = np.empty(7 * k + 3 * npts)
-    istate = np.zeros(_HEAD + 4 * k, dtype=np.int64)
-    pts = work[7 * k :]
+    work = np.empty(13 * k + 9)
+    pts = np.zeros((3, npts))
+    istate = np.empty(_HEAD + 4 * k, dtype=np.int64)
+    ny, nz, th = pts
+    n = _start(pos, nrm, rot, org, fused, work, pts, istate, params)
+    full = k <= SPECULATE_NODES
     views = {}
-    n = _stage(p, m, work, istate, flat, wall_cell, params)
     while n:
-        # numpy's vectorised arctan2, the reference's rounding (not libm's atan2); the
-        # point counts take two or three values a call, so their views are kept
-        v = views.get(n)
-        if v is None:
-            v = views[n] = (pts[:n], pts[npts : npts + n], pts[2 * npts : 2 * npts + n])
-        np.arctan2(v[0], v[1], v[2])
-        n = _stage(p, m, work, istate, flat, wall_cell, params)
-    return work[:k], work[k : 4 * k].reshape(k, 3) @ rotation.T
+        # numpy's vectorised arctan2, the reference's rounding (not libm's atan2); a small
+        # call takes the whole rows (angles are a function of their point only), a large
+        # one the n points asked for (two or three distinct n a call: their views are kept)
+        if full:
+            np.arctan2(ny, nz, th)
+        else:
+            v = views.get(n)
+            if v is None:
+                v = views[n] = (ny[:n], nz[:n], th[:n])
+            np.arctan2(v[0], v[1], v[2])
+        n = _stage(work, pts, istate, flat, wall_cell, params)
+    nu = work[7 * k : 10 * k].reshape(k, 3)
+    return work[6 * k : 7 * k], (nu if fused else nu @ rotation.T)

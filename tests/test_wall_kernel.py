@@ -205,3 +205,20 @@ def test_far_from_the_field_every_depth_is_nan(jittered):
     turned = rotation_matrix(0, np.pi) @ rot
     d, nu = _compare(fd, turned, org + np.array([0.0, 0.0, 500.0]))
     assert np.all(np.isnan(d))
+
+
+def test_frame_changes_by_numpy_give_the_same_values(jittered, monkeypatch):
+    """Where the kernel does not reproduce numpy's matrix products (another BLAS: checked
+    once per process by ``wall_kernel._fused_ok``), or the pose is not a C-ordered float
+    array, the products are numpy's around the kernel: the same values either way."""
+    fd = jittered.foundation
+    poses = _poses(jittered)[1::4]
+    for rot, org in poses:
+        _compare(fd, np.asfortranarray(rot), org)
+    monkeypatch.setattr(wall_kernel, "_FUSED", [False])
+    for rot, org in poses:
+        _compare(fd, rot, org)
+        _, _, wall = fd.field.evaluate((fd.positions - org) @ rot, with_wall=True)
+        w = np.flatnonzero(wall)
+        if len(w):
+            _compare(fd, rot, org, fd.nodes(w[:1]))
