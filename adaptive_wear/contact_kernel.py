@@ -62,46 +62,84 @@ def _njit_inline(fn):
     return numba.njit(cache=True, fastmath=False, nogil=True, inline="always")(fn)
 
 
-@_njit
-def _newton(p, m, d, theta, grad, walled, flat, wall_cell, grid, nx, nt, lay, ny, nz):
-    """One Newton iteration along the normals on the bilinear radius field, in place.
+def _njit_vec(fn):
+    """``_njit`` with numpy's error model: a float division by zero gives inf or NaN (IEEE)
+    instead of a Python exception, so that a loop has no exception branch and LLVM can
+    vectorise it. The loops it compiles divide only by values kept away from zero (or
+    NaN), so their results are the same under either model."""
+    if numba is None:
+        return fn
+    return numba.njit(cache=True, fastmath=False, nogil=True, error_model="numpy")(fn)
 
-    p, m : (k, 3) femoral-frame node positions and normals; d : (k,) depths, updated;
-    theta : (k,) sagittal angle of the points p - d m (numpy's arctan2, computed by the
-    caller: numba's scalar atan2 costs five times numpy's vectorised one);
-    grad : (k, 3) out, grad g at those points; walled : (k,) bool, or-ed with the edge-wall
-    flag of their cells; ny, nz : (k,) out, -y and -z of the next points p - d m (the
-    arguments of the next iteration's arctan2; may be theta itself). The arithmetic is
-    FemoralField.evaluate's and Foundation.penetration's, node by node, written out here:
-    a helper taking the field's arrays, inlined, costs a reference count per node.
+
+@_njit_vec
+def _cells(pose_T, state, grid, nx, nt, lay, cell, base):
+    """The field cell of each Newton point p - d m (vectorised: no gathers, no branches).
+
+    pose_T : (6, k) rows x, y, z of p and of m (femoral frame, mm and unit); state : (6, k)
+    row 0 the depths d (mm), row 1 the points' angles theta (rad). Out: cell (3, k) rows
+    the fractional grid coordinates fx, ft (0 off the grid) and 1.0 where the point is on
+    the (padded) grid, else 0.0; base (k,) int the flat index of the cell's first corner.
     """
-    x0, sx, t0, st, dx, dt = grid[0], grid[1], grid[2], grid[3], grid[4], grid[5]
+    x0, sx, t0, st = grid[0], grid[1], grid[2], grid[3]
     row = nt + 2 * lay
-    for i in range(p.shape[0]):
-        di = d[i]
-        qx = p[i, 0] - di * m[i, 0]
-        qy = p[i, 1] - di * m[i, 1]
-        qz = p[i, 2] - di * m[i, 2]
-        rho = math.sqrt(qy * qy + qz * qz)
-        th = theta[i]
+    hx = nx - 1 + lay
+    ht = nt - 1 + lay
+    for i in range(state.shape[1]):
+        qx = pose_T[0, i] - state[0, i] * pose_T[3, i]
         fx = (qx - x0) * sx
-        ft = (th - t0) * st
-        inside = (fx >= -lay) and (fx < nx - 1 + lay) and (ft >= -lay) and (ft < nt - 1 + lay)
-        if not inside:
-            fx = 0.0
-            ft = 0.0
-        ix = math.floor(fx)
-        it = math.floor(ft)
-        base = (int(ix) + lay) * row + (int(it) + lay)
-        r00 = flat[base]
-        r01 = flat[base + 1]
-        r10 = flat[base + row]
-        r11 = flat[base + row + 1]
-        u = fx - ix
-        w = ft - it
+        ft = (state[1, i] - t0) * st
+        inside = (fx >= -lay) & (fx < hx) & (ft >= -lay) & (ft < ht)
+        fx = fx if inside else 0.0
+        ft = ft if inside else 0.0
+        cell[0, i] = fx
+        cell[1, i] = ft
+        cell[2, i] = 1.0 if inside else 0.0
+        base[i] = (math.floor(fx) + lay) * row + (math.floor(ft) + lay)
+
+
+@_njit
+def _gather(base, cell, flat, wall_cell, row, corners, walled):
+    """corners (4, k) out: r00, r01, r10, r11 of each cell; walled (k,) or-ed with the
+    edge-wall flag of the cells of points on the grid. The only gathers of a Newton pass,
+    in a loop of their own (LLVM does not vectorise a loop with gathers and stores)."""
+    for i in range(base.shape[0]):
+        b = base[i]
+        corners[0, i] = flat[b]
+        corners[1, i] = flat[b + 1]
+        corners[2, i] = flat[b + row]
+        corners[3, i] = flat[b + row + 1]
+        if cell[2, i] != 0.0 and wall_cell[b]:
+            walled[i] = True
+
+
+@_njit_vec
+def _newton_step(pose_T, state, cell, corners, grid, out):
+    """One Newton iteration along the normals on the bilinear radius field (vectorised).
+
+    pose_T (6, k), state (6, k) (rows d, theta), cell (3, k), corners (4, k): see
+    ``_cells`` and ``_gather``. out (6, k): rows d + g / (grad g . m) (the next depths),
+    -y and -z of the next points p - d m (the arguments of the next arctan2; row 1 becomes
+    the next state's angle), and grad g (3 rows) at the points p - d m of this iteration.
+    The arithmetic is FemoralField.evaluate's and Foundation.penetration's, node by node.
+    """
+    dx, dt = grid[4], grid[5]
+    for i in range(state.shape[1]):
+        di = state[0, i]
+        qy = pose_T[1, i] - di * pose_T[4, i]
+        qz = pose_T[2, i] - di * pose_T[5, i]
+        rho = math.sqrt(qy * qy + qz * qz)
+        fx = cell[0, i]
+        ft = cell[1, i]
+        r00 = corners[0, i]
+        r01 = corners[1, i]
+        r10 = corners[2, i]
+        r11 = corners[3, i]
+        u = fx - np.floor(fx)
+        w = ft - np.floor(ft)
         a = r00 + u * (r10 - r00)
         b = r01 + u * (r11 - r01)
-        g = rho - (a + w * (b - a)) if inside else np.nan
+        g = rho - (a + w * (b - a)) if cell[2, i] != 0.0 else np.nan
         drdx = ((r10 - r00) + w * ((r11 - r01) - (r10 - r00))) / dx
         coef_t = (b - a) / (dt * max(rho, 1e-9))
         # sin and cos of th = atan2(-qy, -qz) without trigonometric calls
@@ -111,39 +149,60 @@ def _newton(p, m, d, theta, grad, walled, flat, wall_cell, grid, nx, nt, lay, ny
         g0 = -drdx
         g1 = coef_t * cs - sn
         g2 = -cs - coef_t * sn
-        grad[i, 0] = g0
-        grad[i, 1] = g1
-        grad[i, 2] = g2
-        if inside and wall_cell[base]:
-            walled[i] = True
-        slope = g0 * m[i, 0] + g1 * m[i, 1] + g2 * m[i, 2]
-        if not slope < -0.2:
-            slope = np.nan
+        slope = g0 * pose_T[3, i] + g1 * pose_T[4, i] + g2 * pose_T[5, i]
+        slope = slope if slope < -0.2 else np.nan
         di = di + g / slope
-        d[i] = di
-        ny[i] = -(p[i, 1] - di * m[i, 1])
-        nz[i] = -(p[i, 2] - di * m[i, 2])
+        out[0, i] = di
+        out[1, i] = -(pose_T[1, i] - di * pose_T[4, i])
+        out[2, i] = -(pose_T[2, i] - di * pose_T[5, i])
+        out[3, i] = g0
+        out[4, i] = g1
+        out[5, i] = g2
+
+
+@_njit_vec
+def _to_femoral(pos, nrm, rot, org, pose_T, state, walled):
+    """pose_T (6, k) out: rows x, y, z of p = R^T (x - o) and of m = R^T n (pos, nrm (k, 3)
+    tibial frame); state (6, k) out: row 0 the Newton start d = 0, rows 1 and 2 -y and -z
+    of p (the first arctan2's arguments); walled (k,) bool out: False (the start of the
+    edge-wall flags), so that the caller makes no numpy call for them."""
+    r00, r01, r02 = rot[0, 0], rot[0, 1], rot[0, 2]
+    r10, r11, r12 = rot[1, 0], rot[1, 1], rot[1, 2]
+    r20, r21, r22 = rot[2, 0], rot[2, 1], rot[2, 2]
+    o0, o1, o2 = org[0], org[1], org[2]
+    for i in range(pos.shape[0]):
+        a0 = pos[i, 0] - o0
+        a1 = pos[i, 1] - o1
+        a2 = pos[i, 2] - o2
+        n0, n1, n2 = nrm[i, 0], nrm[i, 1], nrm[i, 2]
+        p1 = a0 * r01 + a1 * r11 + a2 * r21
+        p2 = a0 * r02 + a1 * r12 + a2 * r22
+        pose_T[0, i] = a0 * r00 + a1 * r10 + a2 * r20
+        pose_T[1, i] = p1
+        pose_T[2, i] = p2
+        pose_T[3, i] = n0 * r00 + n1 * r10 + n2 * r20
+        pose_T[4, i] = n0 * r01 + n1 * r11 + n2 * r21
+        pose_T[5, i] = n0 * r02 + n1 * r12 + n2 * r22
+        state[0, i] = 0.0
+        state[1, i] = -p1
+        state[2, i] = -p2
+        walled[i] = False
 
 
 @_njit
-def _to_femoral(pos, nrm, rot, org, p, m, ny, nz, d, walled):
-    """p = R^T (x - o), m = R^T n (k, 3) out, and -y, -z of p (k,) out (first arctan2).
+def _newton(pose_T, state, out, cell, base, corners, walled, flat, wall_cell, grid, nx, nt, lay):
+    """One Newton iteration along the normals on the bilinear radius field: the cells of
+    the points (``_cells``), their corners (``_gather``), the step (``_newton_step``).
 
-    Also the start of the Newton iterations, d = 0 and walled = False (k,) out, so that the
-    caller makes no numpy call for them.
+    pose_T (6, k), state (6, k) rows d and theta (the caller's numpy arctan2: numba's
+    scalar atan2 costs five times numpy's vectorised one), out (6, k) (``_newton_step``);
+    cell (3, k), base (k,) int, corners (4, k): scratch; walled (k,) bool, or-ed with the
+    edge-wall flag of the points' cells. Split in three loops so that the two without
+    gathers are vectorised (4 nodes an instruction): the arithmetic per node is the same.
     """
-    for i in range(pos.shape[0]):
-        d[i] = 0.0
-        walled[i] = False
-        a0 = pos[i, 0] - org[0]
-        a1 = pos[i, 1] - org[1]
-        a2 = pos[i, 2] - org[2]
-        n0, n1, n2 = nrm[i, 0], nrm[i, 1], nrm[i, 2]
-        for j in range(3):
-            p[i, j] = a0 * rot[0, j] + a1 * rot[1, j] + a2 * rot[2, j]
-            m[i, j] = n0 * rot[0, j] + n1 * rot[1, j] + n2 * rot[2, j]
-        ny[i] = -p[i, 1]
-        nz[i] = -p[i, 2]
+    _cells(pose_T, state, grid, nx, nt, lay, cell, base)
+    _gather(base, cell, flat, wall_cell, nt + 2 * lay, corners, walled)
+    _newton_step(pose_T, state, cell, corners, grid, out)
 
 
 #: Cells per side of the tiles whose largest radius bounds the gap in ``_band``.
@@ -175,8 +234,7 @@ def _atan2_rough(y, x):
 
 @_njit
 def _contact(
-    dn,
-    grad,
+    newton,
     walled_n,
     pos,
     nrm,
@@ -202,8 +260,9 @@ def _contact(
 ):
     """The femoral normals, pressures and loads of every node, in one pass.
 
-    dn : (k,) depths after the Newton iterations (mm), grad : (k, 3) grad g at the last
-    iteration's points (femoral frame), walled_n : (k,) their edge-wall flags.
+    newton : (6, k) the last Newton pass's out (``_newton_step``): row 0 the depths (mm),
+    rows 3-5 grad g at the last iteration's points (femoral frame); walled_n : (k,) their
+    edge-wall flags.
     pos, nrm : (k, 3) tibial-frame node positions mm and unit
     normals, area (k,) mm^2, thick (k,) mm; rot, org : the femur's pose; slip_map : R R0^T
     and org0 : the previous step's origin (friction slip: the previous position of the
@@ -232,15 +291,22 @@ def _contact(
     kf = np.zeros((6, 6))  # the friction stiffness before its factor diag(A, A)
     s0 = 0.9  # foundation.LOG_LAW_LINEAR_FROM
     for i in range(k):
-        if has_fixed and fixed[i] >= 0:
-            d = fixed_d[fixed[i]]
+        fix = has_fixed and fixed[i] >= 0
+        d = fixed_d[fixed[i]] if fix else newton[0, i]
+        if not np.isfinite(d):
+            d = -1.0  # off the field: out of contact, as in Foundation.state
+        depth[i] = d
+        if not fix and walled_n[i]:
+            walled[nw] = i
+            nw += 1
+            continue
+        if d <= 0.0:
+            continue  # about half of a band: no normal to form
+        if fix:
             v0, v1, v2 = fixed_nu[fixed[i], 0], fixed_nu[fixed[i], 1], fixed_nu[fixed[i], 2]
-            wall = False
         else:
-            d = dn[i]
-            g0, g1, g2 = grad[i, 0], grad[i, 1], grad[i, 2]
-            wall = walled_n[i]
             # the femoral surface's unit normal in T (R grad g / |grad g|)
+            g0, g1, g2 = newton[3, i], newton[4, i], newton[5, i]
             gn = math.sqrt(g0 * g0 + g1 * g1 + g2 * g2)
             g0 /= gn
             g1 /= gn
@@ -248,15 +314,6 @@ def _contact(
             v0 = rot[0, 0] * g0 + rot[0, 1] * g1 + rot[0, 2] * g2
             v1 = rot[1, 0] * g0 + rot[1, 1] * g1 + rot[1, 2] * g2
             v2 = rot[2, 0] * g0 + rot[2, 1] * g1 + rot[2, 2] * g2
-        if not np.isfinite(d):
-            d = -1.0  # off the field: out of contact, as in Foundation.state
-        depth[i] = d
-        if wall:
-            walled[nw] = i
-            nw += 1
-            continue
-        if d <= 0.0:
-            continue
         h = thick[i]
         if log_law:
             s = d / h
@@ -419,6 +476,9 @@ def _balls_in_reach(
     keep,
     cap,
     local,
+    grow,
+    turn_lo,
+    turn_hi,
 ):
     """keep[j] = False for the balls j in [lo, hi) that hold no point with a gap below margin.
 
@@ -440,6 +500,11 @@ def _balls_in_reach(
 
     Points off the padded grid have no gap (NaN, never in the band), so the ranges are
     clipped to it. Conservative by BALL_SLACK_MM on the radius and on the bounds.
+
+    grow (mm) widens every radius and [-turn_lo, turn_hi] (rad) every angle range: the
+    reach of the balls' points when the femur may also have moved by up to grow in the
+    frame without its flexion and turned by that much about its flexion axis
+    (``_BandCache``); 0 for a plain search.
     """
     x0, sx, t0, st = grid[0], grid[1], grid[2], grid[3]
     tol = margin + BALL_SLACK_MM
@@ -454,7 +519,7 @@ def _balls_in_reach(
         px = a0 * rot[0, 0] + a1 * rot[1, 0] + a2 * rot[2, 0]
         py = a0 * rot[0, 1] + a1 * rot[1, 1] + a2 * rot[2, 1]
         pz = a0 * rot[0, 2] + a1 * rot[1, 2] + a2 * rot[2, 2]
-        r = balls[j, 3] + BALL_SLACK_MM
+        r = balls[j, 3] + grow + BALL_SLACK_MM
         fx = (px - x0) * sx
         ix0 = max(int(math.floor(fx - r * sx)), -lay)
         ix1 = min(int(math.floor(fx + r * sx)), nx - 2 + lay)
@@ -474,11 +539,11 @@ def _balls_in_reach(
             continue
         half = ratio / math.sqrt(1.0 - ratio * ratio) + ROUGH_ATAN2_ERROR_RAD
         th = _atan2_rough(-py, -pz)
-        if not (th - half > -math.pi and th + half < math.pi):
+        if not (th - half - turn_lo > -math.pi and th + half + turn_hi < math.pi):
             continue  # a range across atan2's cut at +-pi
         ft = (th - t0) * st
-        it0 = max(int(math.floor(ft - half * st)), -lay)
-        it1 = min(int(math.floor(ft + half * st)), nt - 2 + lay)
+        it0 = max(int(math.floor(ft - (half + turn_lo) * st)), -lay)
+        it1 = min(int(math.floor(ft + (half + turn_hi) * st)), nt - 2 + lay)
         if it0 > it1:
             keep[j] = False
             continue
@@ -500,7 +565,7 @@ def _balls_in_reach(
         ra = flat[base] + u * (flat[base + row] - flat[base])
         rb = flat[base + 1] + u * (flat[base + row + 1] - flat[base + 1])
         r_c = ra + w * (rb - ra)
-        keep[j] = rho - r - r_c - slope_x * r - slope_t * half < tol
+        keep[j] = rho - r - r_c - slope_x * r - slope_t * (half + max(turn_lo, turn_hi)) < tol
         local[j, 0] = r_c
         local[j, 1] = slope_x
         local[j, 2] = slope_t
@@ -558,12 +623,16 @@ def _band(
     cap_leaf = np.empty(leaf_ball.shape[0])
     local_leaf = np.empty((leaf_ball.shape[0], 5))
     args = (rot, org, margin, flat, colmax, grid, nx, nt, lay, pyramid, offsets, shapes)
-    _balls_in_reach(block_ball, 0, n_blocks, *args, keep_block, cap_block, local_block)
+    _balls_in_reach(
+        block_ball, 0, n_blocks, *args, keep_block, cap_block, local_block, 0.0, 0.0, 0.0
+    )
     leaves = 0
     for b in range(n_blocks):
         if keep_block[b]:
             lo, hi = block_start[b], block_start[b + 1]
-            _balls_in_reach(leaf_ball, lo, hi, *args, keep_leaf, cap_leaf, local_leaf)
+            _balls_in_reach(
+                leaf_ball, lo, hi, *args, keep_leaf, cap_leaf, local_leaf, 0.0, 0.0, 0.0
+            )
             leaves += block_start[b + 1] - block_start[b]
     count = 0
     visited = 0
@@ -648,6 +717,284 @@ def _band(
     found = out[:count]
     found.sort()
     return found
+
+
+#: Rounding allowances of the super-band's validity check (``_frame``, ``_cached_band``):
+#: on 3 - trace(A0^T A) (whose square root bounds ||A - A0||), on the distance (mm) and on
+#: the flexion turn (rad). The arithmetic they cover rounds at 1e-15 relative.
+FRAME_TRACE_SLACK = 1e-12
+FRAME_SLACK_MM = 1e-9
+FRAME_SLACK_RAD = 1e-12
+
+
+@_njit
+def _frame(rot, org, centre, out):
+    """The pose R, o split as R = A Rx(f): out (13,) = A (3 x 3 row-major), t = A^T (c - o), f.
+
+    f = atan2(R[2, 1], R[2, 2]), so that A has no flexion part for the simulator's poses
+    (R = Rz Ry Rx(flexion)), though the split holds for any rotation. A node x lies at p =
+    R^T (x - o) = Rx(f)^T q, q = A^T (x - o), in the femoral frame, and Rx(f)^T turns q
+    about the flexion axis by f: x and rho of p are those of q and its sagittal angle is
+    q's plus f. centre c (3,) is the centre of the nodes' bounding ball.
+    """
+    h = math.sqrt(rot[2, 1] * rot[2, 1] + rot[2, 2] * rot[2, 2])
+    if h > 0.0:
+        cf, sf = rot[2, 2] / h, rot[2, 1] / h
+    else:
+        cf, sf = 1.0, 0.0
+    f = math.atan2(sf, cf)
+    for r in range(3):
+        out[3 * r] = rot[r, 0]
+        out[3 * r + 1] = cf * rot[r, 1] - sf * rot[r, 2]
+        out[3 * r + 2] = sf * rot[r, 1] + cf * rot[r, 2]
+    d0, d1, d2 = centre[0] - org[0], centre[1] - org[1], centre[2] - org[2]
+    for j in range(3):
+        out[9 + j] = d0 * out[j] + d1 * out[3 + j] + d2 * out[6 + j]
+    out[12] = f
+
+
+@_njit
+def _super_band(
+    spos,
+    order,
+    leaf_start,
+    leaf_ball,
+    block_start,
+    block_ball,
+    rot,
+    org,
+    margin,
+    grow,
+    turn_lo,
+    turn_hi,
+    flat,
+    colmax,
+    grid,
+    nx,
+    nt,
+    lay,
+    pyramid,
+    offsets,
+    shapes,
+    out_idx,
+    out_coef,
+    counts,
+):
+    """The super-band at pose (rot, org): every node that can have a gap below ``margin``
+    at any pose whose flexion-free frame moved its nodes by at most ``grow`` (mm) and whose
+    flexion turned by -turn_lo to turn_hi (rad) since (``_frame``).
+
+    A node's reach at such poses is the ball of radius grow about its position at this
+    pose, its angle range widened by the turn; a leaf's reach (its ball grown by grow,
+    widened so) holds its nodes' reaches. Blocks and leaves are culled by
+    ``_balls_in_reach`` on their reaches; a node of a leaf kept is out when its distance
+    from the axis less grow is at least the margin above the leaf's cap on the field
+    radius, or when the lower bound of its gap over its reach is at least the margin:
+    where the field is continuous over the leaf's reach, with |dr/dx| <= s_x and
+    |dr/dtheta| <= s_t there, a node at distance rho from the axis whose gap at the rough
+    angle is g' (or, off the grid, the leaf's centre bound of ``_band``) has, at a pose
+    moved by D <= grow and turned by |df|,
+
+        g >= g' - s_t ROUGH_ATAN2_ERROR_RAD - (1 + s_x + s_t / (rho sqrt(1 - (grow / rho)^2))) D
+             - s_t |df|
+
+    (x and rho move by at most D, the angle by asin(D / rho) + |df|). Writes the kept
+    nodes' indices (in index order) to out_idx (n,) and out_coef (n, 4): (g0, a, b, s_t)
+    of that bound, g >= g0 - a D - b |df|; g0 = -inf and s_t = +inf where the field is not
+    continuous over the leaf's reach (those nodes get the exact test every query).
+    counts (2,) out: nodes tested, leaves tested. Returns the number of nodes kept.
+    """
+    x0, sx, t0, st = grid[0], grid[1], grid[2], grid[3]
+    row = nt + 2 * lay
+    n_blocks = block_ball.shape[0]
+    n_leaves = leaf_ball.shape[0]
+    keep_block = np.empty(n_blocks, dtype=np.bool_)
+    cap_block = np.empty(n_blocks)
+    local_block = np.empty((n_blocks, 5))
+    keep_leaf = np.zeros(n_leaves, dtype=np.bool_)
+    cap_leaf = np.empty(n_leaves)
+    local_leaf = np.empty((n_leaves, 5))
+    args = (rot, org, margin, flat, colmax, grid, nx, nt, lay, pyramid, offsets, shapes)
+    window = (grow, turn_lo, turn_hi)
+    _balls_in_reach(block_ball, 0, n_blocks, *args, keep_block, cap_block, local_block, *window)
+    leaves = 0
+    for b in range(n_blocks):
+        if keep_block[b]:
+            lo, hi = block_start[b], block_start[b + 1]
+            _balls_in_reach(leaf_ball, lo, hi, *args, keep_leaf, cap_leaf, local_leaf, *window)
+            leaves += hi - lo
+    tol = margin + BALL_SLACK_MM
+    r = grow + BALL_SLACK_MM
+    turn = max(turn_lo, turn_hi)
+    count = 0
+    tested = 0
+    for leaf in range(n_leaves):
+        if not keep_leaf[leaf]:
+            continue
+        tested += leaf_start[leaf + 1] - leaf_start[leaf]
+        cap = cap_leaf[leaf]
+        r_c, slope_x, slope_t = local_leaf[leaf, 0], local_leaf[leaf, 1], local_leaf[leaf, 2]
+        x_c, th_c = local_leaf[leaf, 3], local_leaf[leaf, 4]
+        sloped = not np.isnan(r_c)
+        for s in range(leaf_start[leaf], leaf_start[leaf + 1]):
+            a0 = spos[s, 0] - org[0]
+            a1 = spos[s, 1] - org[1]
+            a2 = spos[s, 2] - org[2]
+            px = a0 * rot[0, 0] + a1 * rot[1, 0] + a2 * rot[2, 0]
+            py = a0 * rot[0, 1] + a1 * rot[1, 1] + a2 * rot[2, 1]
+            pz = a0 * rot[0, 2] + a1 * rot[1, 2] + a2 * rot[2, 2]
+            rho = math.sqrt(py * py + pz * pz)
+            if rho - r - cap >= tol:
+                continue
+            g0 = -np.inf
+            a = 0.0
+            if sloped:
+                th_rough = _atan2_rough(-py, -pz)
+                fx = (px - x0) * sx
+                ft = (th_rough - t0) * st
+                if (fx >= -lay) and (fx < nx - 1 + lay) and (ft >= -lay) and (ft < nt - 1 + lay):
+                    ix = math.floor(fx)
+                    it = math.floor(ft)
+                    base = (int(ix) + lay) * row + (int(it) + lay)
+                    u = fx - ix
+                    w = ft - it
+                    ra = flat[base] + u * (flat[base + row] - flat[base])
+                    rb = flat[base + 1] + u * (flat[base + row + 1] - flat[base + 1])
+                    g0 = rho - (ra + w * (rb - ra)) - slope_t * ROUGH_ATAN2_ERROR_RAD
+                else:
+                    dth = abs(th_rough - th_c) + ROUGH_ATAN2_ERROR_RAD
+                    g0 = rho - r_c - slope_x * abs(px - x_c) - slope_t * dth
+                g0 -= BALL_SLACK_MM
+                ratio = r / rho
+                a = 1.0 + slope_x + slope_t / (rho * math.sqrt(1.0 - ratio * ratio))
+                if g0 - a * r - slope_t * turn >= tol:
+                    continue
+            out_idx[count] = order[s]
+            out_coef[count, 0] = g0
+            out_coef[count, 1] = a
+            out_coef[count, 2] = slope_t if sloped else 0.0
+            out_coef[count, 3] = slope_t if sloped else np.inf
+            count += 1
+    counts[0] = tested
+    counts[1] = leaves
+    return count
+
+
+@_njit
+def _motion(state, rot, org):
+    """(D mm, df rad): a bound on how far pose (rot, org) moved every node since the pose
+    of a super-band's ``state`` (``_cached_band``) in the frame without the flexion, and
+    the flexion's turn since. q_i - q0_i = (A - A0)^T (x_i - c) + (t - t0), and ||A - A0||
+    (spectral norm) = 2 sin(phi / 2) = sqrt(3 - trace(A0^T A)) for the rotation A0^T A by
+    phi; the slacks cover the rounding.
+    """
+    fr = np.empty(13)
+    _frame(rot, org, state[13:16], fr)
+    trace = 0.0
+    for k in range(9):
+        trace += state[k] * fr[k]
+    dt0, dt1, dt2 = fr[9] - state[9], fr[10] - state[10], fr[11] - state[11]
+    moved = (
+        math.sqrt(max(3.0 - trace, 0.0) + FRAME_TRACE_SLACK) * state[16]
+        + math.sqrt(dt0 * dt0 + dt1 * dt1 + dt2 * dt2)
+        + FRAME_SLACK_MM
+    )
+    return moved, fr[12] - state[12]
+
+
+@_njit
+def _cached_band(
+    idx, pts, coef, state, rot, org, margin, flat, colmax, grid, nx, nt, lay, out, counts
+):
+    """``_band`` from a super-band (``_super_band``) when the pose is within its window.
+
+    idx (k,) the super-band's node indices (sorted), pts (k, 3) their positions, coef
+    (k, 4) their bounds; state (20,): the super-band pose's ``_frame`` (13), the nodes'
+    bounding-ball centre (3) and radius (mm), grow (mm), turn_lo, turn_hi (rad). The
+    flexion-free frame moved every node by at most D = ||A - A0|| radius + |t - t0| and
+    the flexion turned by f - f0: outside [-turn_lo, turn_hi] or D > grow, returns -1 (no
+    answer). Otherwise a node whose bound g0 - a D - b |df| is at least the margin is out
+    (every node off the super-band is, by construction); the others get ``_band``'s
+    per-node test (rough angle within the slope bound of the reach, else the exact
+    bilinear gap), so the band is ``_band``'s node for node. out (k,) int64: the band,
+    sorted; counts (2,) out: nodes tested (past the bound), exact tests. Returns the count.
+    """
+    moved, turned = _motion(state, rot, org)
+    if not (
+        moved <= state[17]
+        and turned >= -state[18] + FRAME_SLACK_RAD
+        and turned <= state[19] - FRAME_SLACK_RAD
+    ):
+        return -1
+    turned = abs(turned) + FRAME_SLACK_RAD
+    x0, sx, t0, st = grid[0], grid[1], grid[2], grid[3]
+    row = nt + 2 * lay
+    err = ROUGH_ATAN2_ERROR_RAD * st
+    tol = margin + BALL_SLACK_MM
+    count = 0
+    tested = 0
+    exact = 0
+    for j in range(idx.shape[0]):
+        if coef[j, 0] - coef[j, 1] * moved - coef[j, 2] * turned >= tol:
+            continue
+        tested += 1
+        a0 = pts[j, 0] - org[0]
+        a1 = pts[j, 1] - org[1]
+        a2 = pts[j, 2] - org[2]
+        px = a0 * rot[0, 0] + a1 * rot[1, 0] + a2 * rot[2, 0]
+        py = a0 * rot[0, 1] + a1 * rot[1, 1] + a2 * rot[2, 1]
+        pz = a0 * rot[0, 2] + a1 * rot[1, 2] + a2 * rot[2, 2]
+        fx = (px - x0) * sx
+        if not ((fx >= -lay) and (fx < nx - 1 + lay)):
+            continue
+        ix = int(math.floor(fx))
+        rho = math.sqrt(py * py + pz * pz)
+        if rho - colmax[ix + lay] >= margin:
+            continue
+        slope_t = coef[j, 3]
+        if slope_t < np.inf:
+            # as in ``_band``: the rough and the exact angle both lie in the reach, over
+            # which the field is continuous with |dr/dtheta| <= slope_t
+            th_rough = _atan2_rough(-py, -pz)
+            ft_rough = (th_rough - t0) * st
+            lo = int(math.floor(ft_rough - err))
+            hi = int(math.floor(ft_rough + err))
+            if lo >= -lay and hi < nt - 1 + lay:
+                it = math.floor(ft_rough)
+                base = (ix + lay) * row + (int(it) + lay)
+                u = fx - ix
+                w = ft_rough - it
+                a = flat[base] + u * (flat[base + row] - flat[base])
+                b = flat[base + 1] + u * (flat[base + row + 1] - flat[base + 1])
+                g_rough = rho - (a + w * (b - a))
+                spread = slope_t * ROUGH_ATAN2_ERROR_RAD + BALL_SLACK_MM
+                if g_rough - spread >= margin:
+                    continue
+                if g_rough + spread < margin:
+                    out[count] = idx[j]
+                    count += 1
+                    continue
+        exact += 1
+        th = math.atan2(-py, -pz)
+        ft = (th - t0) * st
+        if not ((ft >= -lay) and (ft < nt - 1 + lay)):
+            continue
+        it = math.floor(ft)
+        base = (ix + lay) * row + (int(it) + lay)
+        r00 = flat[base]
+        r01 = flat[base + 1]
+        r10 = flat[base + row]
+        r11 = flat[base + row + 1]
+        u = fx - ix
+        w = ft - it
+        a = r00 + u * (r10 - r00)
+        b = r01 + u * (r11 - r01)
+        if rho - (a + w * (b - a)) < margin:
+            out[count] = idx[j]
+            count += 1
+    counts[0] = tested
+    counts[1] = exact
+    return count
 
 
 @_njit
@@ -840,8 +1187,167 @@ def band_index(foundation) -> tuple:
     return index
 
 
+#: False: every ``band`` call is a fresh ``band_search`` (no super-band kept).
+BAND_CACHE = False
+#: The window of a super-band (``_BandCache``): how far its pose's flexion-free frame may
+#: move the nodes (mm) and its flexion turn (rad, ahead in the direction the flexion last
+#: moved, and back) before a query needs a new one. Speed only: every answer is exact.
+SUPER_BAND_GROW_MM = 0.05
+SUPER_BAND_TURN_AHEAD_RAD = math.radians(0.3)
+SUPER_BAND_TURN_BACK_RAD = math.radians(0.1)
+
+
+class _BandCache:
+    """The super-band of a foundation: the nodes that can come within the margin while the
+    pose stays in a window about the pose it was found at (``_super_band``), so that a
+    query in the window tests only them (``_cached_band``) and gets the band a fresh
+    search gives. Kept on the foundation; refreshed at the query's pose when the query
+    leaves the window or asks for a larger margin. ``refreshes`` and ``answers`` count
+    the super-bands found and the queries answered from one.
+    """
+
+    def __init__(self, foundation):
+        self.positions = foundation.positions
+        self.field = foundation.field
+        self.index = band_index(foundation)
+        spos = self.index[0]
+        n = len(spos)
+        self.out_idx = np.empty(n, dtype=np.int64)
+        self.out_coef = np.empty((n, 4))
+        self.out = np.empty(n, dtype=np.int64)
+        pos = np.asarray(foundation.positions, float)
+        if n:
+            self.centre = 0.5 * (pos.min(axis=0) + pos.max(axis=0))
+            reach = float(np.sqrt(((pos - self.centre) ** 2).sum(axis=1)).max())
+        else:
+            self.centre, reach = np.zeros(3), 0.0
+        # rounding of the distances, far below any window
+        self.radius = reach * (1.0 + 1e-12) + FRAME_SLACK_MM
+        self.margin = -np.inf
+        self.state = None
+        self.idx = self.pts = self.coef = None
+        self.last_turn = 0.0
+        self.last_flexion = None
+        self.refreshes = 0
+        self.answers = 0
+        self.tally = np.zeros(2, dtype=np.int64)
+
+    def valid_for(self, foundation) -> bool:
+        return self.positions is foundation.positions and self.field is foundation.field
+
+    def query(self, rot, org, margin):
+        """The band from the super-band, or None when the pose is outside its window."""
+        if self.state is None or not margin <= self.margin:
+            return None
+        flat, _, grid, nx, nt, lay, (colmax, *_) = field_grid(self.field)
+        k = _cached_band(
+            self.idx,
+            self.pts,
+            self.coef,
+            self.state,
+            rot,
+            org,
+            margin,
+            flat,
+            colmax,
+            grid,
+            nx,
+            nt,
+            lay,
+            self.out,
+            self.tally,
+        )
+        if k < 0:
+            return None
+        self.answers += 1
+        return self.out[:k].copy()
+
+    def refresh(self, rot, org, margin):
+        """A new super-band about pose (rot, org), for margins up to the largest asked."""
+        self.margin = max(self.margin, margin)
+        frame = np.empty(13)
+        _frame(rot, org, self.centre, frame)
+        if self.last_flexion is not None:
+            self.last_turn = frame[12] - self.last_flexion
+        self.last_flexion = frame[12]
+        # the window's turn reaches further in the direction the flexion last moved
+        ahead, back = SUPER_BAND_TURN_AHEAD_RAD, SUPER_BAND_TURN_BACK_RAD
+        turn_lo, turn_hi = (back, ahead) if self.last_turn >= 0.0 else (ahead, back)
+        # a window at least the checks' rounding allowances wide holds its own pose
+        grow = max(SUPER_BAND_GROW_MM, 1e5 * FRAME_SLACK_MM)
+        turn_lo, turn_hi = max(turn_lo, 1e3 * FRAME_SLACK_RAD), max(turn_hi, 1e3 * FRAME_SLACK_RAD)
+        flat, _, grid, nx, nt, lay, (colmax, _, pyramid, offsets, shapes) = field_grid(self.field)
+        spos, order, leaf_start, leaf_ball, block_start, block_ball = self.index
+        counts = np.zeros(2, dtype=np.int64)
+        k = _super_band(
+            spos,
+            order,
+            leaf_start,
+            leaf_ball,
+            block_start,
+            block_ball,
+            rot,
+            org,
+            float(self.margin),
+            grow,
+            turn_lo,
+            turn_hi,
+            flat,
+            colmax,
+            grid,
+            nx,
+            nt,
+            lay,
+            pyramid,
+            offsets,
+            shapes,
+            self.out_idx,
+            self.out_coef,
+            counts,
+        )
+        by_node = np.argsort(self.out_idx[:k], kind="stable")
+        self.idx = np.ascontiguousarray(self.out_idx[:k][by_node])
+        self.coef = np.ascontiguousarray(self.out_coef[:k][by_node])
+        self.pts = np.ascontiguousarray(np.asarray(self.positions, float)[self.idx])
+        self.state = np.concatenate(
+            [frame, self.centre, [self.radius, grow, turn_lo, turn_hi]]
+        ).astype(float)
+        self.refreshes += 1
+
+
+def band_cache(foundation) -> _BandCache:
+    """The foundation's ``_BandCache`` (made on first use, remade if its nodes changed)."""
+    cache = getattr(foundation, "_band_cache", None)
+    if cache is None or not cache.valid_for(foundation):
+        cache = _BandCache(foundation)
+        foundation._band_cache = cache
+    return cache
+
+
 def band(foundation, rotation, origin, margin_mm: float, *, counts: dict | None = None):
     """(k,) sorted indices of the nodes with a gap below ``margin_mm``: ``Foundation.candidates``.
+
+    Answered from the foundation's super-band (``_BandCache``) when the pose is within its
+    window, else by a new super-band at this pose; the band is ``band_search``'s node for
+    node either way. With ``counts`` (or BAND_CACHE False) a fresh ``band_search``.
+    """
+    if counts is not None or not BAND_CACHE:
+        return band_search(foundation, rotation, origin, margin_mm, counts=counts)
+    rot = np.ascontiguousarray(rotation, dtype=float)
+    org = np.ascontiguousarray(origin, dtype=float)
+    margin = float(margin_mm)
+    cache = band_cache(foundation)
+    found = cache.query(rot, org, margin)
+    if found is None:
+        cache.refresh(rot, org, margin)
+        found = cache.query(rot, org, margin)
+    if found is None:  # pragma: no cover - a window always holds its own pose
+        found = band_search(foundation, rot, org, margin)
+    return found
+
+
+def band_search(foundation, rotation, origin, margin_mm: float, *, counts: dict | None = None):
+    """(k,) sorted indices of the nodes with a gap below ``margin_mm``, a fresh search.
 
     counts : if a dict, filled with ``nodes_visited`` (nodes that got the per-node test),
     ``leaves_tested`` and ``blocks_tested`` (bounding balls tested) and ``exact_tests``
@@ -903,16 +1409,37 @@ def project(basis, gen, kc):
     return out_g, out_k
 
 
+#: ``_work`` allocates room for this many times the band's nodes, so that the next bands,
+#: of about the same size, reuse the memory (fresh pages fault on first touch).
+BAND_ROOM = 1.5
+
+
 def _work(foundation, k: int) -> tuple:
     """Scratch arrays of ``loads`` for k nodes, kept on the foundation between evaluations
-    (a step's evaluations share the band): p, m, grad (k, 3), theta, nz, depth (k,),
-    walled flags (k,) bool, walled nodes (k,) int."""
-    work = getattr(foundation, "_kernel_work", None)
-    if work is None or len(work[0]) != k:
-        work = (np.empty((k, 3)), np.empty((k, 3)), np.empty((k, 3)))
-        work += (np.empty(k), np.empty(k), np.empty(k))
-        work += (np.empty(k, dtype=np.bool_), np.empty(k, dtype=np.int64))
-        foundation._kernel_work = work
+    (a step's evaluations share the band): pose_T, the two Newton states (6, k), cell
+    (3, k), corners (4, k), base (k,) int, walled flags (k,) bool, walled nodes (k,) int,
+    and the rows of the states that arctan2 takes and writes (y, z of state 0, of state 1).
+
+    Rows of k values (structure of arrays), each block contiguous: the Newton loops run
+    along contiguous rows, which LLVM vectorises.
+    """
+    work = getattr(foundation, "_kernel_scratch", None)
+    if work is not None and work[0] == k:
+        return work[1]
+    room = getattr(foundation, "_kernel_room", None)
+    if room is None or room[0] < k:
+        n = max(int(k * BAND_ROOM), 16)
+        room = (n, np.empty(25 * n), np.empty(2 * n, dtype=np.int64), np.empty(n, dtype=np.bool_))
+        foundation._kernel_room = room
+    _, flt, ints, flags = room
+    blocks, start = [], 0
+    for rows in (6, 6, 6, 3, 4):
+        blocks.append(flt[start : start + rows * k].reshape(rows, k))
+        start += rows * k
+    pose_T, s0, s1, cell, corners = blocks
+    atan = (s0[1], s0[2], s1[1], s1[2])
+    work = (pose_T, s0, s1, cell, corners, ints[:k], flags[:k], ints[k : 2 * k], atan)
+    foundation._kernel_scratch = (k, work)
     return work
 
 
@@ -938,15 +1465,16 @@ def loads(foundation, rotation, origin, nodes, prev, mu: float, eps_mm: float):
     law = (float(foundation.modulus), foundation.law == "log", float(mu), float(eps_mm))
     field = (flat, wall_cell, grid, nx, nt, lay)
     k = len(nodes.positions)
-    p, m, grad, theta, nz, dn, walled_n, walled = _work(foundation, k)
+    pose_T, s0, s1, cell, corners, base, walled_n, walled, (y0, z0, y1, z1) = _work(foundation, k)
     slip_map = rot @ rot0.T  # numpy's product, the reference path's rounding
-    _to_femoral(nodes.positions, nodes.normals, rot, org, p, m, theta, nz, dn, walled_n)
-    for _ in range(2):
-        # numpy's vectorised arctan2 between the compiled passes (libm's atan2 in numba
-        # costs five times as much); theta holds -y on the way in and the angle on the way out
-        np.arctan2(theta, nz, out=theta)
-        _newton(p, m, dn, theta, grad, walled_n, *field, theta, nz)
-    args = (dn, grad, walled_n, nodes.positions, nodes.normals, nodes.areas, nodes.thickness)
+    _to_femoral(nodes.positions, nodes.normals, rot, org, pose_T, s0, walled_n)
+    # numpy's vectorised arctan2 between the compiled passes (libm's atan2 in numba costs
+    # five times as much); a state's row 1 holds -y on the way in and the angle on the way out
+    np.arctan2(y0, z0, out=y0)
+    _newton(pose_T, s0, s1, cell, base, corners, walled_n, *field)
+    np.arctan2(y1, z1, out=y1)
+    _newton(pose_T, s1, s0, cell, base, corners, walled_n, *field)
+    args = (s0, walled_n, nodes.positions, nodes.normals, nodes.areas, nodes.thickness)
     args += (rot, org, slip_map, org0, *law)
     d, pressure, dp, gen, kc = np.empty(k), np.empty(k), np.empty(k), np.empty(6), np.empty((6, 6))
     out = (d, pressure, dp, walled, gen, kc)
