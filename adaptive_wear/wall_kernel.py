@@ -171,9 +171,16 @@ def _start(pos, nrm, rot, org, fused, work, pts, istate, params):
     pos, nrm : (k, 3) tibial-frame node positions and normals, turned here into the femoral
     frame, p = (x - o) R and m = n R, with numpy's rounding (``_rows_times``) when fused;
     else they are p and m already (numpy's products, made by the caller). rot (3, 3),
-    org (3,) : the pose. work, pts, istate, params : see ``_stage``.
+    org (3,) : the pose. work, pts, istate, params : see ``_stage``. Returns -1, and does
+    nothing, when fused and the rotation or the normals are not C-ordered float64 (numpy's
+    products would take another BLAS path, or none).
     """
     k = pos.shape[0]
+    if fused:
+        c_rot = rot.strides[0] == 24 and rot.strides[1] == 8
+        c_nrm = nrm.strides[1] == 8 and (nrm.strides[0] == 24 or k == 1)
+        if not (c_rot and c_nrm):
+            return -1
     p = work[: 3 * k].reshape((k, 3))
     m = work[3 * k : 6 * k].reshape((k, 3))
     for i in range(k):
@@ -524,10 +531,39 @@ def _fused_ok() -> bool:
 
 _ZERO3 = np.zeros(3)
 _EYE3 = np.eye(3)
+#: Calls of at most this many nodes keep their scratch arrays on the field between calls
+#: (``_buffers``): in a cycle each call finds the caches cold, and every numpy call it
+#: saves was measured at several microseconds there.
+BUFFERED_NODES = 64
 
 
-def _plain(a) -> bool:
-    return a.dtype == np.float64 and a.flags.c_contiguous
+def _buffers(field, k: int, npts: int) -> tuple:
+    """work (13 k + 9,), pts (3, npts), istate (8 + 4 k,) and their views (the rows of
+    pts, the depths and the normals in work) for k nodes; kept on the field for small k.
+    Not thread-safe (like ``contact_kernel._work``): one process solves one cycle at a time."""
+    cache = getattr(field, "_wall_kernel_buffers", None)
+    if cache is None:
+        cache = {}
+        object.__setattr__(field, "_wall_kernel_buffers", cache)
+    buf = cache.get(k)
+    if buf is None or buf[1].shape[1] != npts:
+        work = np.empty(13 * k + 9)
+        pts = np.zeros((3, npts))
+        istate = np.empty(_HEAD + 4 * k, dtype=np.int64)
+        ny, nz, th = pts
+        buf = (
+            work,
+            pts,
+            istate,
+            ny,
+            nz,
+            th,
+            work[6 * k : 7 * k],
+            work[7 * k : 10 * k].reshape(k, 3),
+        )
+        if k <= BUFFERED_NODES:
+            cache[k] = buf
+    return buf
 
 
 def penetration(field, rotation, origin, positions, normals, *, iterations: int = 2):
@@ -544,27 +580,21 @@ def penetration(field, rotation, origin, positions, normals, *, iterations: int 
     k = len(positions)
     if k == 0:
         return np.empty(0), np.empty((0, 3))
-    fused = (
-        isinstance(rotation, np.ndarray)
-        and isinstance(origin, np.ndarray)
-        and _plain(rotation)
-        and _plain(origin)
-        and _plain(positions)
-        and _plain(normals)
-        and _fused_ok()
-    )
-    if fused:
-        pos, nrm, rot, org = positions, normals, rotation, origin
-    else:
-        # numpy's products, the reference's own rounding whatever the BLAS
-        pos, nrm = (positions - origin) @ rotation, normals @ rotation
-        rot, org = _EYE3, _ZERO3
+    if type(rotation) is not np.ndarray or type(origin) is not np.ndarray:
+        rotation, origin = np.asarray(rotation, dtype=float), np.asarray(origin, dtype=float)
     npts = (len(params) - 10) * k
-    work = np.empty(13 * k + 9)
-    pts = np.zeros((3, npts))
-    istate = np.empty(_HEAD + 4 * k, dtype=np.int64)
-    ny, nz, th = pts
-    n = _start(pos, nrm, rot, org, fused, work, pts, istate, params)
+    work, pts, istate, ny, nz, th, d, nu = _buffers(field, k, npts)
+    fused = _FUSED[0] if _FUSED else _fused_ok()
+    n = (
+        _start(positions, normals, rotation, origin, True, work, pts, istate, params)
+        if fused
+        else -1
+    )
+    if n < 0:
+        # numpy's products, the reference's own rounding whatever the layout or the BLAS
+        fused = False
+        p, m = (positions - origin) @ rotation, normals @ rotation
+        n = _start(p, m, _EYE3, _ZERO3, fused, work, pts, istate, params)
     full = k <= SPECULATE_NODES
     views = {}
     while n:
@@ -579,5 +609,6 @@ def penetration(field, rotation, origin, positions, normals, *, iterations: int 
                 v = views[n] = (ny[:n], nz[:n], th[:n])
             np.arctan2(v[0], v[1], v[2])
         n = _stage(work, pts, istate, flat, wall_cell, params)
-    nu = work[7 * k : 10 * k].reshape(k, 3)
-    return work[6 * k : 7 * k], (nu if fused else nu @ rotation.T)
+    if k > BUFFERED_NODES:
+        return d, (nu if fused else nu @ rotation.T)
+    return d.copy(), (nu.copy() if fused else nu @ rotation.T)
