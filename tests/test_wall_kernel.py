@@ -222,3 +222,17 @@ def test_frame_changes_by_numpy_give_the_same_values(jittered, monkeypatch):
         w = np.flatnonzero(wall)
         if len(w):
             _compare(fd, rot, org, fd.nodes(w[:1]))
+
+
+def test_results_stay_valid_after_the_next_call(jittered):
+    """Small calls reuse their scratch arrays (``wall_kernel._buffers``): the depths and
+    normals a call returned are not overwritten by the next call of the same size."""
+    fd = jittered.foundation
+    (rot0, org0), (rot1, org1) = _poses(jittered)[1:3]
+    nodes = fd.nodes(np.arange(3))
+    d0, nu0 = fd.penetration(rot0, org0, nodes)
+    kept = d0.copy(), nu0.copy()
+    d1, nu1 = fd.penetration(rot1, org1, nodes)
+    assert not np.array_equal(d1, kept[0], equal_nan=True)
+    np.testing.assert_array_equal(d0, kept[0])
+    np.testing.assert_array_equal(nu0, kept[1])
