@@ -22,6 +22,9 @@ does the same arithmetic node by node in compiled loops; ``loads`` (one evaluati
     spatial index of the nodes (``band_index``: leaves and blocks with bounding balls,
     culled by bounds of the gap from a max pyramid of the radius field), so that the nodes
     visited follow the band, not the mesh (docs/speed.md, "Band search and memory").
+    Opt-in (``BAND_CACHE``): answered from a super-band kept on the foundation while the
+    pose stays in a window about the pose it was found at (``_BandCache``; the same bands,
+    slower on the shipped cycles: docs/speed.md, "Band search from a super-band").
 
 The results equal the reference path's to rounding (sums in another order: about 1e-13
 relative; tests/test_speed.py compares both). numba is optional: without it, or with the
@@ -103,14 +106,16 @@ def _gather(base, cell, flat, wall_cell, row, corners, walled):
     """corners (4, k) out: r00, r01, r10, r11 of each cell; walled (k,) or-ed with the
     edge-wall flag of the cells of points on the grid. The only gathers of a Newton pass,
     in a loop of their own (LLVM does not vectorise a loop with gathers and stores)."""
+    # unsigned indices (the cells' are never negative: ``_cells``) skip numba's wraparound
+    # code for negative ones, and the flag is or-ed without a branch: 9 ns a node, not 19
+    r1, r2 = np.uint64(row), np.uint64(row + 1)
     for i in range(base.shape[0]):
-        b = base[i]
+        b = np.uint64(base[i])
         corners[0, i] = flat[b]
-        corners[1, i] = flat[b + 1]
-        corners[2, i] = flat[b + row]
-        corners[3, i] = flat[b + row + 1]
-        if cell[2, i] != 0.0 and wall_cell[b]:
-            walled[i] = True
+        corners[1, i] = flat[b + np.uint64(1)]
+        corners[2, i] = flat[b + r1]
+        corners[3, i] = flat[b + r2]
+        walled[i] |= (cell[2, i] != 0.0) & wall_cell[b]
 
 
 @_njit_vec
