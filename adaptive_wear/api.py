@@ -607,6 +607,7 @@ def corroborate(
     holdout: Iterable[str] = (),
     force: bool = False,
     progress: bool = False,
+    case_meshes: bool = False,
 ) -> CorroborationResult:
     """Predictive power of every law over many cases (``adaptive-wear corroborate``).
 
@@ -618,6 +619,8 @@ def corroborate(
         constant fitted on the rest (``.holdout``); an unknown name, or every case, raises
         InputError before anything runs
     progress : one line per finished case on stderr (as the command line prints)
+    case_meshes : also write each case's ``stage_000.vtp`` and ``.vtu`` under
+        ``cases/<name>/`` (one-cycle mode; not written by default since issue 15)
     """
     from adaptive_wear.case import Case
     from adaptive_wear.corroborate import DEFAULT_OUT, run_study
@@ -638,6 +641,7 @@ def corroborate(
             long_term=long_term,
             progress=progress,
             holdout=[holdout] if isinstance(holdout, str) else list(holdout or ()),
+            case_meshes=bool(case_meshes),
         )
     summary = json.loads((study.out / "corroboration.json").read_text(encoding="utf-8"))
     return CorroborationResult(folder=Path(study.out), summary=summary, study=study)

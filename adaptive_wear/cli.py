@@ -308,6 +308,11 @@ def build_parser() -> argparse.ArgumentParser:
         help="case names (or file stems) left out of the fits and predicted by the constant "
         "fitted on the rest (holdout.csv)",
     )  # fmt: skip
+    sp.add_argument(
+        "--case-meshes", action="store_true",
+        help="also write each case's stage_000.vtp and stage_000.vtu under cases/<name>/ "
+        "(one-cycle mode; --run writes its stages anyway)",
+    )  # fmt: skip
 
     sp = add("sweep", "probabilistic / design-of-experiment study of one case")
     sp.add_argument("case", type=Path, metavar="CASE")

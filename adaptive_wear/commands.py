@@ -115,6 +115,7 @@ def corroborate(args) -> int:
         holdout=list(getattr(args, "holdout", None) or ()),
         force=bool(getattr(args, "force", False)),
         progress=True,
+        case_meshes=bool(getattr(args, "case_meshes", False)),
     )
     return print_study(result.study, long_term=long_term)
 

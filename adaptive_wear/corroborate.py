@@ -29,8 +29,9 @@ progress line per case is printed (flushed) as the cases finish, on a terminal o
 Outputs (in ``--out``, default ``outputs/corroboration``): ``corroboration.csv``,
 ``laws.csv``, ``predicted_vs_measured_<law>.png``, ``measured_vs_pressure.png``,
 ``corroboration.json`` (everything, plus runtimes) and each case's own outputs under
-``cases/<case name>/`` (stage files, cycle CSV, summary, report; its cycle plots only with
-``run_study(case_plots=True)``).
+``cases/<case name>/`` (cycle CSV, summary, report; its stage files ``stage_000.vtp`` and
+``.vtu`` only with ``--case-meshes`` / ``run_study(case_meshes=True)``, its cycle plots only
+with ``run_study(case_plots=True)``; ``--run`` writes every stage of its runs).
 
 Reruns (issue 15): every case's result is cached in ``.cache/cases/`` of the output folder,
 keyed by the SHA-256 of the validated case, the files it refers to, the laws, the mode and
@@ -532,13 +533,22 @@ class CaseResult:
 
 
 def run_case(
-    path: str, out: str, laws: Sequence[str], long_term: bool, case_plots: bool = False
+    path: str,
+    out: str,
+    laws: Sequence[str],
+    long_term: bool,
+    case_plots: bool = False,
+    case_meshes: bool = False,
 ) -> CaseResult:
     """Run one case (in a worker process); never raises: failures go into ``status``.
 
     case_plots : draw the case's own cycle plots (kinematics, forces, contact paths) in
         ``cases/<name>/``; off by default: they took two thirds of a case's time and the
         study does not use them (the case's ``output.plots`` is set false, issue 15)
+    case_meshes : write the case's ``stage_000.vtp`` and ``stage_000.vtu`` (one-cycle mode);
+        off by default: the study reads neither, and they cost 0.13 s of CPU a case, a
+        third of its time besides the cycle (issue 15). Long-term runs (``--run``) always
+        write their stages.
     """
     from adaptive_wear.case import load_case, with_overrides
     from adaptive_wear.run import measured_rate, run_cycle_job, run_job
@@ -558,7 +568,9 @@ def run_case(
         # cases that differ only in simulator, wear or experiment keys share the geometry,
         # its initial stage and (same flexion range) the femoral field of this process
         cycle_case = case if case_plots else with_overrides(case, {"output.plots": False})
-        summary = run_cycle_job(cycle_case, out=folder, prebuilt=shared_parts(case))
+        summary = run_cycle_job(
+            cycle_case, out=folder, prebuilt=shared_parts(case), stage_meshes=case_meshes
+        )
         result.mean_pressure_MPa = summary["cycle"]["mean_contact_pressure_MPa"]
         result.kinematics = summary["cycle"]["kinematics"]
         if not long_term:
@@ -678,9 +690,13 @@ def _cache_path(folder: Path, key: str) -> Path:
     return Path(folder) / CACHE_FOLDER / f"{key}.json"
 
 
-def cached_result(folder: Path, key: str, path: str) -> CaseResult | None:
+def cached_result(
+    folder: Path, key: str, path: str, *, needs: Sequence[str] = ()
+) -> CaseResult | None:
     """The cached result of the case with ``key`` (its file now given as ``path``), or None
-    when there is none, it cannot be read, or the case's own output folder is gone."""
+    when there is none, it cannot be read, or the case's own output folder is gone or lacks
+    one of the files ``needs`` (names in it: a study asking for the stage meshes reruns a
+    case cached by a study that did not write them)."""
     entry = _cache_path(folder, key)
     try:
         data = json.loads(entry.read_text(encoding="utf-8"))
@@ -692,7 +708,8 @@ def cached_result(folder: Path, key: str, path: str) -> CaseResult | None:
         result = CaseResult(**{**data["result"], "path": path, "cached": True})
     except (KeyError, TypeError):
         return None
-    if not (Path(folder) / "cases" / result.case).is_dir():
+    own = Path(folder) / "cases" / result.case
+    if not own.is_dir() or not all((own / name).is_file() for name in needs):
         return None
     return result
 
@@ -763,6 +780,7 @@ def run_study(
     seed: int = DEFAULT_SEED,
     cache: bool = True,
     case_plots: bool = False,
+    case_meshes: bool = False,
 ) -> Study:
     """Run the cases in parallel, fit every law, write the tables and plots.
 
@@ -773,6 +791,7 @@ def run_study(
         are unchanged since an earlier study in the same ``out`` folder
         (``out/.cache/cases/<sha256>.json``, :func:`case_cache_key`); False runs every case
     case_plots : also draw each case's own cycle plots (:func:`run_case`)
+    case_meshes : also write each case's stage_000.vtp and .vtu (:func:`run_case`)
     """
     from adaptive_wear.case import load_case
 
@@ -798,13 +817,17 @@ def run_study(
         raise InputError(f"corroborate: resamples must be >= 1, got {resamples}")
     folder = Path(out) if out is not None else DEFAULT_OUT
     folder.mkdir(parents=True, exist_ok=True)
-    jobs = [(str(f), str(folder), tuple(laws), bool(long_term), bool(case_plots)) for f in files]
+    jobs = [
+        (str(f), str(folder), tuple(laws), bool(long_term), bool(case_plots), bool(case_meshes))
+        for f in files
+    ]
+    needs = ("stage_000.vtp", "stage_000.vtu") if case_meshes and not long_term else ()
     results: list[CaseResult | None] = [None] * len(jobs)
     keys = [case_cache_key(c, laws=laws, long_term=long_term) if cache else "" for c in loaded]
     done = 0
     todo = []
     for i, job in enumerate(jobs):
-        hit = cached_result(folder, keys[i], job[0]) if cache else None
+        hit = cached_result(folder, keys[i], job[0], needs=needs) if cache else None
         if hit is None:
             todo.append(i)
             continue
@@ -1500,9 +1523,14 @@ def write_outputs(study: Study) -> None:
     write_report(folder, job="corroborate", inputs=[c.path for c in study.cases])
 
 
-def _draw_list(figures) -> None:
+def _draw_list(figures, *, split: bool = False) -> None:
+    """split : draw the panel figures in two processes (``plots`` ``split=True``)."""
     for path, plotter, kw in figures:
-        draw_once(path, plotter, **kw)
+        options = {"split": True} if split and plotter == _PANELS else None
+        draw_once(path, plotter, options=options, **kw)
+
+
+_PANELS = "plot_predicted_vs_measured_panels"
 
 
 def draw_figures(figures: Sequence[tuple[Path, str, Mapping]]) -> None:
@@ -1513,8 +1541,8 @@ def draw_figures(figures: Sequence[tuple[Path, str, Mapping]]) -> None:
     error is raised where it can be reported."""
     from adaptive_wear.sweep import START_METHOD
 
-    mine = [f for f in figures if f[1] == "plot_predicted_vs_measured_panels"]
-    rest = [f for f in figures if f[1] != "plot_predicted_vs_measured_panels"]
+    mine = [f for f in figures if f[1] == _PANELS]
+    rest = [f for f in figures if f[1] != _PANELS]
     if START_METHOD != "fork" or (os.cpu_count() or 1) < 2 or not mine or not rest:
         _draw_list(figures)
         return
@@ -1523,7 +1551,9 @@ def draw_figures(figures: Sequence[tuple[Path, str, Mapping]]) -> None:
     child = multiprocessing.get_context("fork").Process(target=_draw_list, args=(rest,))
     child.start()
     try:
-        _draw_list(mine)
+        # the panels, the longest figure, are drawn in two halves (a second child) while
+        # the first child draws the rest: three processes for the two cores' last seconds
+        _draw_list(mine, split=True)
     finally:
         child.join()
     if child.exitcode != 0:
@@ -1552,12 +1582,21 @@ def _plain(x):
     return str(x)
 
 
-def draw_once(path: Path, plotter: str, *, digest_of: Mapping | None = None, **inputs) -> Path:
+def draw_once(
+    path: Path,
+    plotter: str,
+    *,
+    digest_of: Mapping | None = None,
+    options: Mapping | None = None,
+    **inputs,
+) -> Path:
     """Draw a figure unless ``path`` holds the one these inputs give (issue 15).
 
     plotter : name of the function (``adaptive_wear.writers.plots`` or this module's
         ``plot_measured_vs_pressure``) called as ``plotter(path, **inputs)``
     digest_of : what the figure shows, when ``inputs`` hold objects (defaults to inputs)
+    options : more keywords of the plotter that do not change the file (``split``), left
+        out of the digest
 
     The SHA-256 of the inputs, the code version and matplotlib's version is stamped in
     ``.cache/plots/<file>.json`` with the SHA-256 of the file written; a later study whose
@@ -1596,7 +1635,7 @@ def draw_once(path: Path, plotter: str, *, digest_of: Mapping | None = None, **i
         from adaptive_wear.writers import plots
 
         draw = getattr(plots, plotter)
-    draw(path, **inputs)
+    draw(path, **inputs, **(options or {}))
     from adaptive_wear.writers.atomic import write_text_atomic
 
     stamp.parent.mkdir(parents=True, exist_ok=True)

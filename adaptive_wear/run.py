@@ -177,10 +177,15 @@ def rates_table(rates: dict) -> str:
     return "\n".join(lines)
 
 
-def write_stage_files(out: Path, stage: Stage, outcome: CycleOutcome, model: CycleModel):
-    point_data = stage_point_data(stage, outcome, model)
-    field_data = stage_field_data(stage, model)
-    for write, suffix in ((write_vtp, "vtp"), (write_vtu, "vtu")):  # .vtu: for meshio
+def write_stage_files(
+    out: Path, stage: Stage, outcome: CycleOutcome, model: CycleModel, *, meshes: bool = True
+):
+    """The stage's VTP and VTU (``meshes``) and its cycle CSV."""
+    writers = ((write_vtp, "vtp"), (write_vtu, "vtu")) if meshes else ()  # .vtu: for meshio
+    if meshes:
+        point_data = stage_point_data(stage, outcome, model)
+        field_data = stage_field_data(stage, model)
+    for write, suffix in writers:
         write(
             out / f"stage_{stage.index:03d}.{suffix}",
             mesh=stage.mesh,
@@ -238,13 +243,17 @@ def _summary_header(case, job: str, model: CycleModel, stage: Stage) -> dict:
 # ---------------------------------------------------------------------------------------
 # cycle
 # ---------------------------------------------------------------------------------------
-def run_cycle_job(case, *, out=None, force: bool = False, prebuilt=None) -> dict:
+def run_cycle_job(
+    case, *, out=None, force: bool = False, prebuilt=None, stage_meshes: bool = True
+) -> dict:
     """One cycle: writes stage_000.vtp, cycle_000.csv, summary.json (plus case.toml,
     versions.json, manifest.json) into ``cycle_output_dir(case, out)``; returns the summary.
 
     force : accept a folder holding another job's results (they are deleted first).
     prebuilt : (geometry, initial stage, femoral field) already built for this case's
         geometry and flexion range (``sweep.shared_parts``: corroborate reuses them)
+    stage_meshes : write stage_000.vtp and stage_000.vtu (corroborate leaves them out
+        unless asked: a third of a case's time besides the cycle, issue 15)
     """
     t0 = time.perf_counter()
     folder = cycle_output_dir(case, out)
@@ -264,9 +273,10 @@ def run_cycle_job(case, *, out=None, force: bool = False, prebuilt=None) -> dict
         )
     with job_folder(folder, job="cycle", case=case, force=force, key=key, file=file) as jf:
         _print_notes(jf)
-        jf.expect([*_stage_names(0), "summary.json"])
+        names = _stage_names(0) if stage_meshes else ["cycle_000.csv"]
+        jf.expect([*names, "summary.json"])
         outcome = model.run(stage.mesh, stage.nodes, stage.thickness_mm)
-        write_stage_files(folder, stage, outcome, model)
+        write_stage_files(folder, stage, outcome, model, meshes=stage_meshes)
         if case.section("output")["plots"]:  # issue 14: kinematics, forces, contact paths
             from adaptive_wear.writers.cycle_plots import write_cycle_plots
 

@@ -801,9 +801,17 @@ def _read_journal(path: Path, fingerprint: str) -> dict[int, dict]:
     return records
 
 
+#: Longest time between two fsyncs of the journal, s. Every line is flushed at once (a
+#: killed study loses nothing); fsync, which only matters when the machine itself goes
+#: down, was one per sample (3-10 ms of a 0.3 s sample in-process, issue 15). Resume
+#: reruns the samples whose lines were lost, and a torn last line is dropped.
+JOURNAL_FSYNC_S = 1.0
+
+
 class _Journal:
     def __init__(self, path: Path, header: dict | None):
         self.path = path
+        self.synced = time.monotonic()
         if header is not None:  # a new journal
             with open(path, "w", encoding="utf-8") as fh:
                 fh.write(json.dumps(header) + "\n")
@@ -822,9 +830,14 @@ class _Journal:
         with self.lock:
             self.fh.write(line + "\n")
             self.fh.flush()
-            os.fsync(self.fh.fileno())
+            now = time.monotonic()
+            if now - self.synced >= JOURNAL_FSYNC_S:
+                os.fsync(self.fh.fileno())
+                self.synced = now
 
     def close(self) -> None:
+        self.fh.flush()
+        os.fsync(self.fh.fileno())
         self.fh.close()
 
 
@@ -1114,18 +1127,22 @@ def write_outputs(plan: SweepPlan, rows: list[dict], out: Path, *, law: str) -> 
     if plan.case.section("output")["plots"] and ok_rows and law_col in ok_rows[0]:
         from adaptive_wear.writers import plot_histogram, plot_tornado
 
+        def tornado() -> None:
+            plot_tornado(
+                out / "tornado.png",
+                names=plan.keys,
+                correlations=[sens[law][k] for k in plan.keys],
+                title=f"{plan.case.name}: inputs vs {law} wear rate (Spearman)",
+            )
+
+        child = _fork(tornado)  # the two plots at once: the study's last serial seconds
         plot_histogram(
             out / "histogram.png",
             values=_column(ok_rows, law_col),
             label=f"{law} wear rate (mm$^3$/Mc)",
             title=f"{plan.case.name}: {law} wear rate",
         )
-        plot_tornado(
-            out / "tornado.png",
-            names=plan.keys,
-            correlations=[sens[law][k] for k in plan.keys],
-            title=f"{plan.case.name}: inputs vs {law} wear rate (Spearman)",
-        )
+        _join(child, tornado, [out / "tornado.png"])
         plots = ["histogram.png", "tornado.png"]
     failed = [r for r in rows if r["status"] != "ok"]
     return {
@@ -1146,6 +1163,36 @@ def write_outputs(plan: SweepPlan, rows: list[dict], out: Path, *, law: str) -> 
         "plots": plots,
         "notes": list(plan.notes),
     }
+
+
+def _fork(work):
+    """A forked child process running ``work()``, or None where fork is unavailable, there
+    is one CPU or this process runs another thread (a Dask client's, tqdm's monitor: a
+    lock one of them holds would stay locked in the child); the caller then runs it itself
+    in :func:`_join`."""
+    if START_METHOD != "fork" or (os.cpu_count() or 1) < 2 or threading.active_count() > 1:
+        return None
+    import multiprocessing
+
+    child = multiprocessing.get_context("fork").Process(target=work)
+    child.start()
+    return child
+
+
+def _join(child, work, written: list[Path]) -> None:
+    """Wait for :func:`_fork`'s child; run ``work()`` here if there was none or it failed
+    (an error is then raised here), else announce the files it wrote to this process's
+    write observers (the job manifest sees the child's atomic writes only through it)."""
+    if child is not None:
+        child.join()
+    if child is None or child.exitcode != 0:
+        work()
+        return
+    from adaptive_wear.writers.atomic import notify_written
+
+    for path in written:
+        if Path(path).exists():
+            notify_written(Path(path))
 
 
 # ---------------------------------------------------------------------------------------

@@ -462,6 +462,7 @@ def plot_predicted_vs_measured_panels(
     title: str,
     quantity: str = "wear rate (mm$^3$/Mc)",
     dpi: float = DEFAULT_DPI,
+    split: bool = False,
 ) -> Path:
     """One log-log predicted-against-measured panel per law (see plot_predicted_vs_measured).
 
@@ -469,7 +470,21 @@ def plot_predicted_vs_measured_panels(
         "subtitle"}`` (arrays (n,), mm^3/Mc) and optionally ``"holdout": {"measured",
         "predicted", "low", "high", "sd", "labels"}``, held-out cases drawn as diamonds
     title : the figure's title (for example the material family and the ranking note)
+    split : render the lower rows of panels in a forked process at the same time (a PNG
+        path, Linux, more than one row; else drawn here): the same file bytes
+        (:func:`_save_panels_split`)
     """
+    if split and path is not None and Path(path).suffix.lower() == ".png":
+        return _save_panels_split(Path(path), panels=panels, title=title, quantity=quantity,
+                                  dpi=dpi)  # fmt: skip
+    fig, _, _ = _panels_figure(panels, title, quantity)
+    return _save(fig, path, dpi)
+
+
+def _panels_figure(panels, title: str, quantity: str, part: int | None = None):
+    """(figure, the part of each cell (:func:`_cell_parts`), each cell's (left, top, right,
+    bottom) in inches from the figure's top left corner, the first cell's top below the
+    title band). part : draw only the cells of this part (and the title for part 0)."""
     if not panels:
         raise ValueError("panels: at least one panel is needed")
     import textwrap
@@ -492,13 +507,21 @@ def plot_predicted_vs_measured_panels(
     head_h = PANEL_HEAD_IN + PANEL_HEAD_LINE_IN * len(head)
     width, height = cell_w * cols, cell_h * rows + head_h
     fig = _figure(figsize=(width, height), layout=None)
-    axes = []
+    parts = _cell_parts(rows, cols)
+    axes = {}
+    cells = []
     for k in range(rows * cols):
         r, c = divmod(k, cols)
+        cells.append((c * cell_w, head_h + r * cell_h, (c + 1) * cell_w, head_h + (r + 1) * cell_h))
+        if part is not None and parts[k] != part:
+            continue
         x0 = c * cell_w + left
         y0 = height - head_h - (r + 1) * cell_h + bottom
-        axes.append(fig.add_axes((x0 / width, y0 / height, box / width, box / height)))
-    for ax, p in zip(axes, panels, strict=False):
+        axes[k] = fig.add_axes((x0 / width, y0 / height, box / width, box / height))
+    for k, p in enumerate(panels):
+        if k not in axes:
+            continue
+        ax = axes[k]
         mx = _vector("measured", p["measured"])
         n = len(mx)
 
@@ -514,10 +537,105 @@ def plot_predicted_vs_measured_panels(
             title=f"{p['law']}\n{p.get('subtitle', '')}".strip(), quantity=quantity,
             holdout=p.get("holdout"),
         )  # fmt: skip
-    for ax in axes[len(panels) :]:
-        ax.set_axis_off()
-    fig.suptitle("\n".join(head), fontsize=10, y=1.0 - PANEL_HEAD_TOP_IN / height, va="top")
-    return _save(fig, path, dpi)
+    for k, ax in axes.items():
+        if k >= len(panels):
+            ax.set_axis_off()
+    if part in (None, 0):
+        fig.suptitle("\n".join(head), fontsize=10, y=1.0 - PANEL_HEAD_TOP_IN / height, va="top")
+    return fig, parts, cells
+
+
+def _cell_parts(rows: int, cols: int) -> list[int]:
+    """Which process draws each cell when the figure is drawn in two: part 0 (with the
+    figure title and the PNG's encoding) the first rows ``rows // 2`` (at least one), part
+    1 the rest. Whole rows: point labels near a box's right edge reach into the next cell
+    of their row."""
+    first = max(1, rows // 2)
+    return [0 if k // cols < first else 1 for k in range(rows * cols)]
+
+
+def _render(fig: Figure, dpi: float) -> np.ndarray:
+    """RGBA pixels (h, w, 4) of the figure, as savefig at ``dpi`` draws them."""
+    fig.set_dpi(dpi)
+    fig.canvas.draw()
+    return np.array(fig.canvas.buffer_rgba())
+
+
+def _part_mask(shape, cells, parts, part: int, dpi: float) -> np.ndarray:
+    """(h, w) bool: the pixels of the cells of ``part`` (and the title band for part 0);
+    a row's cells span the figure's width."""
+    h, w = shape[:2]
+    mask = np.zeros((h, w), dtype=bool)
+    if part == 0:
+        mask[: int(round(cells[0][1] * dpi)), :] = True
+    for k, (x0, y0, x1, y1) in enumerate(cells):
+        if parts[k] == part:
+            r0, r1 = int(round(y0 * dpi)), int(round(y1 * dpi))
+            c0, c1 = int(round(x0 * dpi)), int(round(x1 * dpi))
+            mask[r0:r1, c0:c1] = True
+    return mask
+
+
+def _child_part(conn, panels, title, quantity, dpi) -> None:
+    try:
+        fig, _, _ = _panels_figure(panels, title, quantity, part=1)
+        rgba = _render(fig, dpi)
+        conn.send((rgba.shape, rgba.tobytes()))
+    except BaseException:  # noqa: BLE001 - the parent draws the whole figure itself
+        conn.send(None)
+    finally:
+        conn.close()
+
+
+def _save_panels_split(path: Path, *, panels, title, quantity, dpi) -> Path:
+    """The panel figure rendered in two processes at once (issue 15: it was the last
+    seconds of a cold corroborate, on one core while the other idled): this process draws
+    the first rows of panels and the title, a forked child the other rows
+    (:func:`_cell_parts`); the two pixel buffers are joined row by row and written as
+    savefig writes a PNG. Each part must have drawn nothing outside its own rows (checked
+    on every pixel: then the join is the figure drawn whole, bit for bit); otherwise, or
+    where fork is unavailable, there is one row of panels only or the child fails, the
+    figure is drawn whole here."""
+    import multiprocessing
+    import sys
+
+    from matplotlib.image import imsave
+
+    if not sys.platform.startswith("linux") or len(panels) <= 4:  # one row (cols <= 4)
+        fig, _, _ = _panels_figure(panels, title, quantity)
+        return _save(fig, path, dpi)
+    ctx = multiprocessing.get_context("fork")
+    recv, send = ctx.Pipe(duplex=False)
+    child = ctx.Process(target=_child_part, args=(send, panels, title, quantity, dpi))
+    child.start()
+    send.close()
+    try:
+        fig, parts, cells = _panels_figure(panels, title, quantity, part=0)
+        mine = _render(fig, dpi)
+        try:
+            got = recv.recv()
+        except (EOFError, OSError):
+            got = None
+    finally:
+        recv.close()
+        child.join()
+    joined = None
+    if got is not None and tuple(got[0]) == mine.shape:
+        other = np.frombuffer(got[1], dtype=np.uint8).reshape(mine.shape)
+        own = _part_mask(mine.shape, cells, parts, 0, dpi)
+        background = mine[0, 0]  # the figure's face: no text reaches a corner
+        if (
+            (mine[~own] == background).all()
+            and (other[own] == background).all()
+            and (other[0, 0] == background).all()
+        ):
+            joined = np.where(own[..., None], mine, other)
+    if joined is None:  # drawn whole: the parts overlapped, or the child failed
+        fig, _, _ = _panels_figure(panels, title, quantity)
+        return _save(fig, path, dpi)
+    with atomic_path(path, keep_suffix=True) as tmp:
+        imsave(tmp, joined, format="png", origin="upper", dpi=dpi)
+    return path
 
 
 def plot_influence(
