@@ -10,7 +10,11 @@ does the same arithmetic node by node in compiled loops; ``loads`` (one evaluati
     arithmetic of ``FemoralField.evaluate`` and ``Foundation.penetration``), with numpy's
     vectorised arctan2 between the passes, and a flag for nodes whose cell touches an edge
     wall. Those few nodes are redone by the reference ``Foundation.penetration`` (its
-    safeguarded root search), so they are identical.
+    safeguarded root search), so they are identical. The band's positions and normals in
+    the femoral frame and the Newton state are rows of k values (structure of arrays), and
+    each pass is three loops (``_cells``, ``_gather``, ``_newton_step``) so that LLVM
+    vectorises the two without gathers, four nodes an instruction, with numba's numpy
+    error model (no exception branch); each node's arithmetic is unchanged.
 ``_contact``
     in one pass, the femoral normals, pressures, the resultant force and moment on the femur
     (normal plus regularised Coulomb friction) and their 6 x 6 derivative with respect to a
