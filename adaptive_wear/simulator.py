@@ -369,8 +369,9 @@ def pose_transform(q: np.ndarray, origin_T: np.ndarray, medial_sign: int):
     # Rz Ry written out: each of its entries is one product or a plain value, so it is
     # numpy's rz @ ry exactly (up to the sign of zeros); the product with Rx stays numpy's
     # (its two-term sums round as BLAS rounds them, which the compiled kernels do not)
-    zy = np.array([[cz * cy, -sz, cz * sy], [sz * cy, cz, sz * sy], [-sy, 0.0, cy]])
-    rx = np.array([[1.0, 0.0, 0.0], [0.0, cx, -sx], [0.0, sx, cx]])
+    # (from flat tuples: half the cost of nested lists)
+    zy = np.array((cz * cy, -sz, cz * sy, sz * cy, cz, sz * sy, -sy, 0.0, cy)).reshape(3, 3)
+    rx = np.array((1.0, 0.0, 0.0, 0.0, cx, -sx, 0.0, sx, cx)).reshape(3, 3)
     return zy @ rx, origin_T + q[3:]  # q[3:] = q[[ML, AP, SI]], a view
 
 
@@ -709,6 +710,8 @@ class CycleSolver:
         self._slip_torque = None  # applied generalised IE torque while slipping, N.mm
         self._stuck_cache = None  # (beta, inputs, stuck inputs): see _stuck_inputs
         self._applied_cache = None  # (setup, tray offset, slip torque, parameters)
+        self._step_cache = None  # (inputs, step, slipping, _step_constants)
+        self._applied_scratch = (np.empty(6), np.empty((6, 6)))  # of _evaluate
         self.free = self._slip_free if setup.bearing == "rotating" else self._stick_free
         self.margin = candidate_margin_mm
         # moment residuals are expressed as forces at a lever of MOMENT_LEVER_MM
@@ -762,13 +765,12 @@ class CycleSolver:
             s = self.setup
             rot, org, b = np.empty((3, 3)), np.empty(3), np.empty((6, 6))
             contact_kernel._pose(q, self.origin_T, float(s.medial_sign), rot, org, b)
-            eps = FRICTION_SLIP_REGULARISATION_MM * _step_pct(inputs, step)
+            eps, w, ap_force, ie_torque = self._step_constants(inputs, step)
             p, dp, d, gen, kc = contact_kernel.loads(
                 self.foundation, rot, org, nodes, prev, mu, eps
             )
             g_q, k_q = np.empty(6), np.empty((6, 6))
-            ag, ak = np.empty(6), np.empty((6, 6))
-            w, ap_force, ie_torque = self._step_loads(inputs, step)
+            ag, ak = self._applied_scratch  # the applied loads, added into g_q and k_q
             par = self._applied_parameters()
             if s.ligaments is not None and s.control == "force":
                 solver_kernel._applied(q, par, w, ap_force, ie_torque, ag, ak)
@@ -820,6 +822,18 @@ class CycleSolver:
         ap = float(inputs.ap_force_N[step])
         ie = float(inputs.ie_torque_Nm[step]) if self._slip_torque is None else 0.0
         return w, ap, ie
+
+    def _step_constants(self, inputs: StepInputs, step: int) -> tuple[float, ...]:
+        """(friction regularisation mm, *:meth:`_step_loads`) of the step, kept for the
+        step's evaluations (the same inputs object, step and platform state)."""
+        c = self._step_cache
+        slipping = self._slip_torque is not None
+        if c is not None and c[0] is inputs and c[1] == step and c[2] == slipping:
+            return c[3]
+        eps = FRICTION_SLIP_REGULARISATION_MM * _step_pct(inputs, step)
+        out = (eps, *self._step_loads(inputs, step))
+        self._step_cache = (inputs, step, slipping, out)
+        return out
 
     def _applied_parameters(self) -> np.ndarray:
         """``solver_kernel.applied_parameters`` of the current setup and platform state
@@ -1416,7 +1430,7 @@ class CycleSolver:
         if conv is None or step < 1:
             return None
         q1, k1, inputs1, step1 = conv
-        if step1 != step - 1 or inputs1 is not inputs or not np.array_equal(q1, poses[step - 1]):
+        if step1 != step - 1 or inputs1 is not inputs or not (q1 == poses[step - 1]).all():
             return None
         free = self.free
         target = _prescribed_pose(inputs, step)
@@ -1425,7 +1439,7 @@ class CycleSolver:
         rhs = k1 @ dq
         rhs += self._applied(q1, inputs, step)[0] - self._applied(q1, inputs, step - 1)[0]
         step_free = self._direction(k1, rhs)
-        if not np.all(np.isfinite(step_free)):
+        if not np.isfinite(step_free).all():
             return None
         target[free] = q1[free] + step_free
         return target

@@ -107,6 +107,7 @@ class _Solver(CycleSolver):
         self._tray_offset = 0.0
         self._slip_torque = None
         self._applied_cache = None
+        self._step_cache = None
         self._set_free(free)
 
 
