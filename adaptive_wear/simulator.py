@@ -14,16 +14,17 @@ Newton's method with the analytic stiffness of the foundation (the derivative of
 node's penetration with respect to a rigid motion of the femur, the friction's with the
 femur's turn since the previous step, and the turning of the pose coordinates' axes:
 exact, so that force control converges quadratically too), started from the equilibrium
-linearised at the previous step, with a step-length limit, a trust radius and a
-backtracking line search. A step that fails from that start is restarted from the
-previous step's pose; if that fails too
-it is solved by continuation: the step's prescribed inputs are subdivided between the
-previous step and this one (2, 4, 8 sub-steps), and the step is then solved from the last
-sub-step's pose (the first step, which has no converged predecessor, ramps its loads up
-instead). The recovery only runs where the plain solve fails, so a step that converges
-directly gives the same result as without it. The tolerance is never relaxed: a step that
-still fails raises ``ConvergenceError`` with its ``step``, ``residual`` (relative to the
-load) and ``nodes_in_contact``.
+linearised at the previous step (in force control refined for the friction on a model
+with the previous step's contact pressures held: ``CycleSolver._friction_start``), with a
+step-length limit, a trust radius and a backtracking line search. A step that fails from
+that start is restarted from the previous step's pose; if that fails too it is solved by
+continuation: the step's prescribed inputs are subdivided between the previous step and
+this one (2, 4, 8 sub-steps), and the step is then solved from the last sub-step's pose
+(the first step, which has no converged predecessor, ramps its loads up instead). The
+recovery only runs where the plain solve fails, so a step that converges directly gives
+the same result as without it. The tolerance is never relaxed: a step that still fails
+raises ``ConvergenceError`` with its ``step``, ``residual`` (relative to the load) and
+``nodes_in_contact``.
 
 Sign conventions are in docs/CONVENTIONS.md. Pose vectors inside this module are
 ``(flexion, vv, ie, ml, ap, si)`` in rad and mm; results report degrees.
@@ -36,7 +37,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from adaptive_wear import contact_kernel, solver_kernel
+from adaptive_wear import contact_kernel, friction_kernel, solver_kernel
 from adaptive_wear import ligaments as _ligaments
 from adaptive_wear.errors import ConvergenceError
 from adaptive_wear.foundation import (
@@ -86,7 +87,7 @@ LOAD_FRACTIONS = (0.25, 0.5, 0.75)
 #: most this many Newton iterations on it, stopping once its residual is below
 #: FRICTION_START_TOLERANCE of the load (it is a start, not the solution).
 FRICTION_START_ITERATIONS = 8
-FRICTION_START_TOLERANCE = 1e-5
+FRICTION_START_TOLERANCE = 1e-4
 #: A recovery attempt gives up after this many iterations without a better residual (the
 #: first attempt of a step always runs the full max_iterations, as before).
 PATIENCE = 12
@@ -1302,14 +1303,20 @@ class CycleSolver:
             pa,
         )
 
-    def _friction(self, q, q_from, contact, eps_mm, *, stiffness=True):
-        """Generalised friction force (6,) on the femur at pose q, slipping from ``q_from``,
-        with the pressures ``contact`` = (positions, normals, pressure x area) held fixed, and
-        its derivative (6, 6) with respect to a rigid motion (as ``_evaluate``'s numpy path;
-        None when not ``stiffness``)."""
+    def _friction(self, q, prev, contact, eps_mm, *, stiffness=True):
+        """Generalised friction force (6,) on the femur at pose q, slipping from ``prev`` =
+        (rotation, origin) of the previous pose, with the pressures ``contact`` = (positions,
+        normals, pressure x area) held fixed, and its derivative (6, 6) with respect to a
+        rigid motion (as ``_evaluate``'s numpy path; None when not ``stiffness``). Compiled
+        (``friction_kernel``) when the contact kernel is enabled."""
         x, n, pa = contact
         rot, org = pose_transform(q, self.origin_T, self.setup.medial_sign)
-        prev = pose_transform(q_from, self.origin_T, self.setup.medial_sign)
+        if contact_kernel.enabled():
+            gen, k = np.empty(6), np.empty((6, 6))
+            friction_kernel.friction(
+                x, n, pa, rot, org, prev[0], prev[1], float(self.setup.friction), eps_mm, gen, k
+            )
+            return gen, k
         slip, size, lever, lever_prev, turn = _friction_slips(x, n, org, rot, prev, eps_mm)
         coef = -self.setup.friction * pa / size
         load = coef[:, None] * slip
@@ -1359,7 +1366,8 @@ class CycleSolver:
         b = _motion_basis(q1, ms)
         eps0 = FRICTION_SLIP_REGULARISATION_MM * _step_pct(inputs, r_step)
         eps = FRICTION_SLIP_REGULARISATION_MM * _step_pct(inputs, step)
-        old, k_old = self._friction(q1, q_from1, contact, eps0)
+        old, k_old = self._friction(q1, pose_transform(q_from1, self.origin_T, ms), contact, eps0)
+        prev = pose_transform(q_from, self.origin_T, ms)
         k_n = conv[1] - b.T @ k_old @ b
         q = guess.copy()
         d = q - q1
@@ -1368,17 +1376,46 @@ class CycleSolver:
         if r_step != step:
             g0 += self._applied(q1, inputs, step)[0] - self._applied(q1, inputs, r_step)[0]
         k_ff = k_n[np.ix_(free, free)]
-        k_fc = k_n[:, free]
+        g0_f, q1_f, b_f = g0[free], q1[free], b[:, free]
         load = max(float(inputs.axial_force_N[step]), 1.0)
         limit = STEP_LIMIT[free]
 
         def model(qf):
+            # the model's residual and stiffness over the free coordinates
             q[free] = qf
-            gen, kf = self._friction(q, q_from, contact, eps)
-            g = g0 + k_fc @ (qf - q1[free]) + b.T @ gen
-            return g[free], k_ff + (b.T @ kf @ b)[np.ix_(free, free)]
+            gen, kf = self._friction(q, prev, contact, eps)
+            return g0_f + k_ff @ (qf - q1_f) + b_f.T @ gen, k_ff + b_f.T @ kf @ b_f
 
         qf = guess[free].copy()
+        if contact_kernel.enabled():
+            # the same loop compiled (numpy's per-call cost was most of its time)
+            ok = friction_kernel.start(
+                qf,
+                q,
+                np.asarray(free, np.int64),
+                x,
+                n,
+                pa,
+                self.origin_T,
+                float(ms),
+                prev[0],
+                prev[1],
+                float(self.setup.friction),
+                eps,
+                b_f,
+                k_ff,
+                g0_f,
+                q1_f,
+                limit,
+                self._residual_scale,
+                FRICTION_START_TOLERANCE * load,
+                FRICTION_START_ITERATIONS,
+            )
+            if not ok:
+                return guess
+            out = guess.copy()
+            out[free] = qf
+            return out
         g, h = model(qf)
         f = self._norm_free(g)
         for _ in range(FRICTION_START_ITERATIONS):

@@ -122,22 +122,31 @@ def test_model_friction_is_the_evaluations_friction(demo_force_pair, path):
         c = st.pressure > 0
         contact = (nodes.positions[c], nodes.normals[c], st.pressure[c] * nodes.areas[c])
         eps = FRICTION_SLIP_REGULARISATION_MM * simulator._step_pct(model.inputs, step)
-        gen, k = solver._friction(q, q_from, contact, eps)
+        with contact_kernel.reference_path() if path == "reference" else _nothing():
+            gen, k = solver._friction(q, prev, contact, eps)
         # the frictionless evaluation has the same pressures (friction does not move them)
         assert np.array_equal(without[2].pressure, st.pressure)
         total = np.concatenate([with_mu[3], with_mu[4]]) - np.concatenate([without[3], without[4]])
         assert np.abs(gen - total).max() <= 1e-9 * np.abs(gen).max() + 1e-12
-        # and its stiffness is the derivative of that friction (central differences)
+        # its stiffness is the derivative of that friction (central differences, 1e-6 rad
+        # or mm against the regularisation's 0.02 mm: truncation error about 1e-7 relative)
+        b = simulator._motion_basis(q, ms)
+        kb = k @ b
         for j in range(6):
-            h = 1e-6
             up, down = q.copy(), q.copy()
-            up[j] += h
-            down[j] -= h
-            b = simulator._motion_basis(q, ms)
-            g_up = solver._friction(up, q_from, contact, eps, stiffness=False)[0]
-            g_dn = solver._friction(down, q_from, contact, eps, stiffness=False)[0]
-            col = (g_up - g_dn) / (2 * h)
-            assert np.abs(col - (k @ b)[:, j]).max() <= 1e-5 * np.abs(k @ b).max()
+            up[j] += 1e-6
+            down[j] -= 1e-6
+            with contact_kernel.reference_path() if path == "reference" else _nothing():
+                g_up = solver._friction(up, prev, contact, eps)[0]
+                g_down = solver._friction(down, prev, contact, eps)[0]
+            column = (g_up - g_down) / 2e-6
+            assert np.abs(column - kb[:, j]).max() <= 1e-6 * np.abs(kb).max(), j
+        # and the compiled and numpy forms agree to rounding
+        if path == "kernel":
+            with contact_kernel.reference_path():
+                gen_ref, k_ref = solver._friction(q, prev, contact, eps)
+            assert np.abs(gen - gen_ref).max() <= 1e-12 * np.abs(gen_ref).max()
+            assert np.abs(k - k_ref).max() <= 1e-12 * np.abs(k_ref).max()
 
 
 class _nothing:
@@ -146,3 +155,29 @@ class _nothing:
 
     def __exit__(self, *exc):
         return False
+
+
+def test_compiled_start_is_the_numpy_start(monkeypatch):
+    """Every step's friction start on the compiled path equals the numpy path's (the same
+    iterations; sums in another order)."""
+    if not contact_kernel.AVAILABLE:
+        pytest.skip("numba not installed")
+    start = CycleSolver._friction_start
+    worst, refined = [0.0], [0]
+
+    def both(self, guess, *args):
+        out = start(self, guess, *args)
+        with contact_kernel.reference_path():
+            ref = start(self, guess, *args)
+        worst[0] = max(worst[0], float(np.abs(out - ref).max()))
+        refined[0] += int(not np.array_equal(out, guess))
+        return out
+
+    monkeypatch.setattr(CycleSolver, "_friction_start", both)
+    case = coarse_case(DEMO_FORCE, {"simulator.steps_per_cycle": 25})
+    geometry = build_geometry(case)
+    CycleModel(case, geometry).run(
+        geometry.insert.mesh, geometry.articular_nodes, geometry.thickness_mm
+    )
+    assert refined[0] >= 20  # the start was refined at (nearly) every step
+    assert worst[0] < 1e-9  # rad and mm

@@ -1,0 +1,255 @@
+"""Compiled friction of held contact pressures: the model of ``CycleSolver._friction_start``.
+
+``friction(x, n, pa, rot, org, rot0, org0, mu, eps_mm, gen, k)`` writes into ``gen`` (6,)
+the regularised Coulomb friction force and moment (about the femoral origin) on the femur
+at pose (rot, org), slipping from (rot0, org0), of nodes at x (m, 3) with normals n (m, 3)
+carrying pressure x area pa (m,) N, and into ``k`` (6, 6) its derivative with respect to a
+rigid motion of the femur (translation, rotation about the origin), tibial frame: the sums
+of ``simulator._friction_slips`` and ``simulator._friction_stiffness`` plus the moment's
+lever term [F]x, node by node in one loop. The numpy form (``CycleSolver._friction``'s
+reference path) cost about 1 ms a call at 400 nodes in contact, nearly all of it numpy's
+per-call overhead; this is the same arithmetic (sums in another order: rounding).
+Compiled with ``contact_kernel``'s settings (cached on disk; plain Python without numba).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from adaptive_wear.contact_kernel import _njit, _pose
+
+
+@_njit
+def friction(x, n, pa, rot, org, rot0, org0, mu, eps_mm, gen, k):  # pragma: no cover - compiled
+    # the turn from this pose back to the previous one, A = R0 R^T
+    a = np.empty((3, 3))
+    for i in range(3):
+        for j in range(3):
+            a[i, j] = rot0[i, 0] * rot[j, 0] + rot0[i, 1] * rot[j, 1] + rot0[i, 2] * rot[j, 2]
+    for i in range(6):
+        gen[i] = 0.0
+        for j in range(6):
+            k[i, j] = 0.0
+    r = np.empty(3)
+    rp = np.empty(3)
+    v = np.empty(3)
+    d = np.empty((3, 3))
+    p = np.empty((3, 3))
+    for m in range(x.shape[0]):
+        for i in range(3):
+            r[i] = x[m, i] - org[i]
+        for i in range(3):
+            rp[i] = a[i, 0] * r[0] + a[i, 1] * r[1] + a[i, 2] * r[2]
+        for i in range(3):
+            v[i] = x[m, i] - (rp[i] + org0[i])
+        vn = v[0] * n[m, 0] + v[1] * n[m, 1] + v[2] * n[m, 2]
+        for i in range(3):
+            v[i] -= vn * n[m, i]
+        size = math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2] + eps_mm * eps_mm)
+        c = -mu * pa[m] / size
+        lx, ly, lz = c * v[0], c * v[1], c * v[2]
+        gen[0] += lx
+        gen[1] += ly
+        gen[2] += lz
+        gen[3] += r[1] * lz - r[2] * ly
+        gen[4] += r[2] * lx - r[0] * lz
+        gen[5] += r[0] * ly - r[1] * lx
+        # c D, D = I - n n^T - u u^T with u = v / size
+        for i in range(3):
+            for j in range(3):
+                eye = 1.0 if i == j else 0.0
+                d[i, j] = c * (eye - n[m, i] * n[m, j] - (v[i] / size) * (v[j] / size))
+        # [r]x c D
+        for j in range(3):
+            p[0, j] = r[1] * d[2, j] - r[2] * d[1, j]
+            p[1, j] = r[2] * d[0, j] - r[0] * d[2, j]
+            p[2, j] = r[0] * d[1, j] - r[1] * d[0, j]
+        # [c D; [r]x c D] [I, -[r']x]: a row w times [r']x is (w1 r'2 - w2 r'1,
+        # w2 r'0 - w0 r'2, w0 r'1 - w1 r'0)
+        for i in range(3):
+            for j in range(3):
+                k[i, j] += d[i, j]
+                k[3 + i, j] += p[i, j]
+            w0, w1, w2 = d[i, 0], d[i, 1], d[i, 2]
+            k[i, 3] -= w1 * rp[2] - w2 * rp[1]
+            k[i, 4] -= w2 * rp[0] - w0 * rp[2]
+            k[i, 5] -= w0 * rp[1] - w1 * rp[0]
+            w0, w1, w2 = p[i, 0], p[i, 1], p[i, 2]
+            k[3 + i, 3] -= w1 * rp[2] - w2 * rp[1]
+            k[3 + i, 4] -= w2 * rp[0] - w0 * rp[2]
+            k[3 + i, 5] -= w0 * rp[1] - w1 * rp[0]
+    # the columns times A (the slip of the point now at x is turned back by A)
+    t = np.empty(3)
+    for i in range(6):
+        for blk in range(0, 6, 3):
+            for j in range(3):
+                t[j] = k[i, blk] * a[0, j] + k[i, blk + 1] * a[1, j] + k[i, blk + 2] * a[2, j]
+            for j in range(3):
+                k[i, blk + j] = t[j]
+    # the moment is about the femoral origin: translating it moves every lever ([F]x)
+    k[3, 1] -= gen[2]
+    k[3, 2] += gen[1]
+    k[4, 0] += gen[2]
+    k[4, 2] -= gen[0]
+    k[5, 0] -= gen[1]
+    k[5, 1] += gen[0]
+
+
+@_njit
+def _solve_small(h, g, out):  # pragma: no cover - compiled
+    """out = -h^-1 g for a small (k, k) h by Gaussian elimination with partial pivoting;
+    False when h is singular or not finite (then out is undefined)."""
+    m = h.shape[0]
+    a = h.copy()
+    b = -g.copy()
+    for col in range(m):
+        piv = col
+        for row in range(col + 1, m):
+            if abs(a[row, col]) > abs(a[piv, col]):
+                piv = row
+        if not (abs(a[piv, col]) > 0.0) or not math.isfinite(a[piv, col]):
+            return False
+        if piv != col:
+            for j in range(m):
+                a[col, j], a[piv, j] = a[piv, j], a[col, j]
+            b[col], b[piv] = b[piv], b[col]
+        for row in range(col + 1, m):
+            f = a[row, col] / a[col, col]
+            for j in range(col, m):
+                a[row, j] -= f * a[col, j]
+            b[row] -= f * b[col]
+    for row in range(m - 1, -1, -1):
+        s = b[row]
+        for j in range(row + 1, m):
+            s -= a[row, j] * out[j]
+        out[row] = s / a[row, row]
+    for j in range(m):
+        if not math.isfinite(out[j]):
+            return False
+    return True
+
+
+@_njit
+def _model(qf, q, free, x, n, pa, origin, ms, rot0, org0, mu, eps, bf, kff, g0f, q1f, g, h):
+    # pragma: no cover - compiled
+    """The model's residual g (k,) and stiffness h (k, k) over the free coordinates at qf."""
+    for i in range(free.shape[0]):
+        q[free[i]] = qf[i]
+    rot, org, basis = np.empty((3, 3)), np.empty(3), np.empty((6, 6))
+    _pose(q, origin, ms, rot, org, basis)
+    gen, k = np.empty(6), np.empty((6, 6))
+    friction(x, n, pa, rot, org, rot0, org0, mu, eps, gen, k)
+    m = free.shape[0]
+    kb = np.empty((6, m))
+    for i in range(6):
+        for j in range(m):
+            s = 0.0
+            for l in range(6):
+                s += k[i, l] * bf[l, j]
+            kb[i, j] = s
+    for i in range(m):
+        s = g0f[i]
+        for j in range(m):
+            s += kff[i, j] * (qf[j] - q1f[j])
+        for l in range(6):
+            s += bf[l, i] * gen[l]
+        g[i] = s
+        for j in range(m):
+            s = kff[i, j]
+            for l in range(6):
+                s += bf[l, i] * kb[l, j]
+            h[i, j] = s
+
+
+@_njit
+def start(
+    qf,
+    q,
+    free,
+    x,
+    n,
+    pa,
+    origin,
+    ms,
+    rot0,
+    org0,
+    mu,
+    eps,
+    bf,
+    kff,
+    g0f,
+    q1f,
+    limit,
+    scale,
+    tol,
+    iterations,
+):  # pragma: no cover - compiled
+    """Newton's method with backtracking on the model (``CycleSolver._friction_start``'s
+    loop): qf (k,) in place from the start; the residual's largest scaled entry below
+    ``tol`` (N) ends it. Returns False when a Newton step was not finite."""
+    m = free.shape[0]
+    g, h = np.empty(m), np.empty((m, m))
+    g_try, h_try = np.empty(m), np.empty((m, m))
+    dq, trial = np.empty(m), np.empty(m)
+    _model(qf, q, free, x, n, pa, origin, ms, rot0, org0, mu, eps, bf, kff, g0f, q1f, g, h)
+    f = 0.0
+    for i in range(m):
+        f += (g[i] * scale[i]) ** 2
+    for _ in range(iterations):
+        worst = 0.0
+        for i in range(m):
+            worst = max(worst, abs(g[i]) * scale[i])
+        if worst < tol:
+            break
+        if not _solve_small(h, g, dq):
+            return False
+        ratio = 0.0
+        for i in range(m):
+            ratio = max(ratio, abs(dq[i]) / limit[i])
+        if ratio > 1.0:
+            for i in range(m):
+                dq[i] /= ratio
+        alpha = 1.0
+        accepted = False
+        f_try = f
+        for _ls in range(8):
+            for i in range(m):
+                trial[i] = qf[i] + alpha * dq[i]
+            _model(
+                trial,
+                q,
+                free,
+                x,
+                n,
+                pa,
+                origin,
+                ms,
+                rot0,
+                org0,
+                mu,
+                eps,
+                bf,
+                kff,
+                g0f,
+                q1f,
+                g_try,
+                h_try,
+            )
+            f_try = 0.0
+            for i in range(m):
+                f_try += (g_try[i] * scale[i]) ** 2
+            if f_try < f:
+                accepted = True
+                break
+            alpha *= 0.5
+        if not accepted:
+            break
+        for i in range(m):
+            qf[i] = trial[i]
+            g[i] = g_try[i]
+            for j in range(m):
+                h[i, j] = h_try[i, j]
+        f = f_try
+    return True
