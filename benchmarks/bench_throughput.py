@@ -7,9 +7,10 @@ Two trees are extracted with ``git archive``: ``new`` is ``--commit``; ``old`` i
 commit with the files of the throughput work (``THROUGHPUT_FILES``) taken from
 ``--baseline``, so the comparison isolates this work from the cycle's own speed-ups
 (``8a9f35d``: before the second throughput session; ``d99eda1``: before the first, which
-knows only sweep.py, corroborate.py and run.py: give ``--files 3``). Each
-tree first runs a 2-sample sweep that compiles its numba kernel into the tree's cache (not
-timed). Then, one fresh process per figure:
+knows only sweep.py, corroborate.py and run.py: give ``--files 3``; ``ddc6cac``: before
+the third). Each tree first runs a 2-sample sweep and a one-case corroborate of a
+virtual-ligament case that compile its numba kernels into the tree's cache (not timed).
+Then, one fresh process per figure:
 
 - ``sweep`` of the demo, ``--samples`` single-cycle samples (friction and load offset
   varied, seed 0), 1 and 2 workers: wall time of the whole command (interpreter start,
@@ -48,6 +49,10 @@ THROUGHPUT_FILES = (
     "adaptive_wear/outdir.py",
     "adaptive_wear/writers/vtp.py",
     "adaptive_wear/writers/vtu.py",
+    # third session: --case-meshes
+    "adaptive_wear/cli.py",
+    "adaptive_wear/commands.py",
+    "adaptive_wear/api.py",
 )
 VARY = [
     "--vary",
@@ -132,6 +137,9 @@ def main(argv=None) -> int:
         for name, tree in trees.items():  # numba compiles into the tree's cache: not timed
             timed(tree, ["sweep", "cases/demo.toml", *VARY, "--samples", "2", "--workers",
                          "1", "--out", str(tmp / f"warmup_{name}")])  # fmt: skip
+            # the ligament kernels too: else the first cold corroborate compiles them
+            timed(tree, ["corroborate", "cases/library/reinders2014_stable.toml", "--workers",
+                         "1", "--out", str(tmp / f"warmup_corr_{name}")])  # fmt: skip
         rows = []
         first_csv = None
         for workers in () if args.skip_sweep else (1, 2):
