@@ -11,6 +11,7 @@ and, on whole cycles, to identical iteration counts and rates within 1e-12 relat
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -19,6 +20,7 @@ from conftest import DEMO, DEMO_FORCE, coarse_case
 from adaptive_wear import contact_kernel, simulator, solver_kernel
 from adaptive_wear.cycle import CycleModel
 from adaptive_wear.geometry import build_geometry
+from adaptive_wear.ligaments import lenhart2015
 from adaptive_wear.simulator import CycleSolver, Restraint, SimulatorSetup, StepInputs
 
 pytestmark = pytest.mark.skipif(not contact_kernel.AVAILABLE, reason="numba not installed")
@@ -152,6 +154,13 @@ SETUPS = {
             ie_toe_deg=3.0,
         ),
     ),
+    # the virtual ligaments are added in Python between the kernel's applied loads and
+    # the finish (CycleSolver._evaluate); here through _applied
+    "force_ligaments": SimulatorSetup(
+        control="force",
+        restraint=Restraint(ap_stiffness_N_per_mm=5.0, ie_stiffness_Nmm_per_deg=100.0),
+        ligaments=lenhart2015(),
+    ),
 }
 
 
@@ -183,7 +192,13 @@ def test_applied_and_finish_equal_the_python_sequence(name):
         s._tray_offset = [0.0, 0.03, -0.07][step % 3]
         s._slip_torque = None if step % 4 else float(rng.normal() * 1e3)
         with contact_kernel.reference_path():
-            g_ref, k_ref = s._applied(q, inputs, step)
+            # the Python _applied; the ligaments (compiled themselves when the kernels
+            # are enabled) added as it adds them, outside the reference path
+            plain = _Solver(replace(setup, ligaments=None), setup.free_dofs())
+            plain._tray_offset, plain._slip_torque = s._tray_offset, s._slip_torque
+            g_ref, k_ref = plain._applied(q, inputs, step)
+        if setup.ligaments is not None:
+            simulator._add_ligament_loads(g_ref, k_ref, q, setup)
         g, k = s._applied(q, inputs, step)
         np.testing.assert_array_equal(g, g_ref)
         np.testing.assert_array_equal(k, k_ref)
@@ -195,10 +210,13 @@ def test_applied_and_finish_equal_the_python_sequence(name):
         g_q += g_ref
         k_q += k_ref
         out_g, out_k = np.empty(6), np.empty((6, 6))
-        w, ap, ie = s._step_loads(inputs, step)
-        ag, ak = np.empty(6), np.empty((6, 6))
         par = s._applied_parameters()
-        solver_kernel._finish_applied(b, gen, kc, q, par, w, ap, ie, ag, ak, out_g, out_k)
+        if setup.ligaments is None:
+            w, ap, ie = s._step_loads(inputs, step)
+            ag, ak = np.empty(6), np.empty((6, 6))
+            solver_kernel._finish_applied(b, gen, kc, q, par, w, ap, ie, ag, ak, out_g, out_k)
+        else:
+            solver_kernel._finish(b, gen, kc, q, par[0], g, k, out_g, out_k)
         np.testing.assert_array_equal(out_g, g_q)
         np.testing.assert_array_equal(out_k, k_q)
 
