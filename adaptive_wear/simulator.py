@@ -88,6 +88,11 @@ LOAD_FRACTIONS = (0.25, 0.5, 0.75)
 #: FRICTION_START_TOLERANCE of the load (it is a start, not the solution).
 FRICTION_START_ITERATIONS = 8
 FRICTION_START_TOLERANCE = 1e-4
+#: When the axial load differs from the last solve's by more than this share, the model's
+#: held pressures are scaled by the load ratio (heel strike, 3.7 times at step 1: 18 -> 5
+#: evaluations there at the shipped mesh). Empirical: scaling at every step cost more
+#: (demo_force at 10k nodes 428 against 414 evaluations), so do small changes not at all.
+FRICTION_START_LOAD_CHANGE = 0.3
 #: A recovery attempt gives up after this many iterations without a better residual (the
 #: first attempt of a step always runs the full max_iterations, as before).
 PATIENCE = 12
@@ -1341,9 +1346,11 @@ class CycleSolver:
         K_n (q - q1) + the applied loads' change + B^T (F(q) - F1), K_n its stiffness without
         its friction part and F the friction of its contact pressures (held fixed) slipping
         from ``q_from`` to q, exact node by node, and solved by Newton's method with a
-        backtracking line search. The last solve is the step before (q_from = q1), or this
-        step solved against another previous pose (step 0 settling against the end of the
-        cycle). It costs no contact evaluation: numpy over the nodes in contact. The
+        backtracking line search (the pressures scaled by the axial load's ratio where that
+        changed by more than ``FRICTION_START_LOAD_CHANGE``). The last solve is the step
+        before (q_from = q1), or this step solved against another previous pose (step 0
+        settling against the end of the cycle). It costs no contact evaluation: one pass
+        over the nodes in contact per model iteration (compiled: ``friction_kernel``). The
         equilibrium solved afterwards is the same; only its start changes.
         """
         ref = self._last_contact
@@ -1369,6 +1376,11 @@ class CycleSolver:
         old, k_old = self._friction(q1, pose_transform(q_from1, self.origin_T, ms), contact, eps0)
         prev = pose_transform(q_from, self.origin_T, ms)
         k_n = conv[1] - b.T @ k_old @ b
+        # the new step's friction follows its axial load where that changed a lot
+        ratio = max(float(inputs.axial_force_N[step]), 1.0)
+        ratio /= max(float(inputs.axial_force_N[r_step]), 1.0)
+        pa_new = pa * ratio if abs(ratio - 1.0) > FRICTION_START_LOAD_CHANGE else pa
+        contact_new = (x, n, pa_new)
         q = guess.copy()
         d = q - q1
         d[free] = 0.0
@@ -1383,7 +1395,7 @@ class CycleSolver:
         def model(qf):
             # the model's residual and stiffness over the free coordinates
             q[free] = qf
-            gen, kf = self._friction(q, prev, contact, eps)
+            gen, kf = self._friction(q, prev, contact_new, eps)
             return g0_f + k_ff @ (qf - q1_f) + b_f.T @ gen, k_ff + b_f.T @ kf @ b_f
 
         qf = guess[free].copy()
@@ -1395,7 +1407,7 @@ class CycleSolver:
                 np.asarray(free, np.int64),
                 x,
                 n,
-                pa,
+                pa_new,
                 self.origin_T,
                 float(ms),
                 prev[0],

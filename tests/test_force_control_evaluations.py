@@ -79,10 +79,11 @@ def test_fewer_evaluations_where_the_flexion_reverses(demo_force_pair):
     reversal = reversal[reversal > 1]  # steps 0 and 1 also settle the cycle's start
     assert len(reversal) >= 3, reversal
     hard = np.unique(np.concatenate([reversal, reversal + 1]) % len(flexion))
-    # measured on this coarse cycle: 41 against 21 evaluations in those steps, 247 against
-    # 211 over the cycle (at 10k nodes on the shipped cycle 517 against 417)
-    assert new[hard].sum() <= 0.7 * old[hard].sum(), (old[hard], new[hard])
-    assert new.sum() <= 0.92 * old.sum(), (old.sum(), new.sum())
+    # measured on this coarse cycle (reversals at steps 9, 21, 37): 63 against 24
+    # evaluations in those steps and the ones after, 366 against 277 over the cycle (the
+    # shipped cycle at 10k nodes: 517 against 409)
+    assert new[hard].sum() <= 0.5 * old[hard].sum(), (old[hard], new[hard])
+    assert new.sum() <= 0.85 * old.sum(), (old.sum(), new.sum())
     # no step got much worse anywhere
     assert (new <= old + 3).all(), np.flatnonzero(new > old + 3)
 
