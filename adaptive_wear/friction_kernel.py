@@ -35,6 +35,7 @@ def friction(x, n, pa, rot, org, rot0, org0, mu, eps_mm, gen, k):  # pragma: no 
     r = np.empty(3)
     rp = np.empty(3)
     v = np.empty(3)
+    u = np.empty(3)
     d = np.empty((3, 3))
     p = np.empty((3, 3))
     for m in range(x.shape[0]):
@@ -56,11 +57,13 @@ def friction(x, n, pa, rot, org, rot0, org0, mu, eps_mm, gen, k):  # pragma: no 
         gen[3] += r[1] * lz - r[2] * ly
         gen[4] += r[2] * lx - r[0] * lz
         gen[5] += r[0] * ly - r[1] * lx
-        # c D, D = I - n n^T - u u^T with u = v / size
+        # c D, D = I - n n^T - u u^T with u = v / size (the same quotients, three of them)
+        for i in range(3):
+            u[i] = v[i] / size
         for i in range(3):
             for j in range(3):
                 eye = 1.0 if i == j else 0.0
-                d[i, j] = c * (eye - n[m, i] * n[m, j] - (v[i] / size) * (v[j] / size))
+                d[i, j] = c * (eye - n[m, i] * n[m, j] - u[i] * u[j])
         # [r]x c D
         for j in range(3):
             p[0, j] = r[1] * d[2, j] - r[2] * d[1, j]
