@@ -1297,6 +1297,8 @@ class CycleSolver:
         """Keep the contact of the accepted ``step`` (pose q, friction from ``q_from``) for
         the next step's friction start: positions, normals (m, 3) and pressure x area (m,)
         of its m nodes in contact."""
+        if self.setup.friction == 0 or self.setup.control != "force":
+            return  # _friction_start does not use it (displacement control: 10-15 ms a cycle)
         c = st.pressure > 0
         pa = st.pressure[c] * nodes.areas[c]
         self._last_contact = (
