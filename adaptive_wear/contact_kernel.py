@@ -9,8 +9,9 @@ does the same arithmetic node by node in compiled loops; ``loads`` (one evaluati
     the two Newton iterations along each insert normal on the bilinear radius field (the
     arithmetic of ``FemoralField.evaluate`` and ``Foundation.penetration``), with numpy's
     vectorised arctan2 between the passes, and a flag for nodes whose cell touches an edge
-    wall. Those few nodes are redone by the reference ``Foundation.penetration`` (its
-    safeguarded root search), so they are identical. The band's positions and normals in
+    wall. Those few nodes are redone by ``Foundation.penetration`` (its safeguarded root
+    search; compiled in ``wall_kernel``, bit-identical to the numpy reference), so they
+    are identical. The band's positions and normals in
     the femoral frame and the Newton state are rows of k values (structure of arrays), and
     each pass is three loops (``_cells``, ``_gather``, ``_newton_step``) so that LLVM
     vectorises the two without gathers, four nodes an instruction, with numba's numpy
