@@ -128,8 +128,10 @@ def measure(tree: Path, case: str, edge: float, repeats: int, *, numba: bool = T
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
-def sweep_rate(tree: Path, samples: int) -> float:
-    """Samples per minute of ``tree``'s own bench_sweep.py on 2 workers (wall time)."""
+def sweep_rate(tree: Path, samples: int) -> tuple[float, float]:
+    """(whole study, steady state) samples per minute of ``tree``'s own bench_sweep.py on
+    2 workers: the study's wall time with start-up and outputs, and the workers' samples
+    after their first."""
     out = subprocess.run(
         [
             sys.executable,
@@ -146,7 +148,7 @@ def sweep_rate(tree: Path, samples: int) -> float:
         env=child_env(tree),
     )
     row = out.stdout.strip().splitlines()[-1].split()
-    return float(row[-3])
+    return float(row[-4]), float(row[-3])
 
 
 def corroborate_s(tree: Path) -> float:
@@ -217,8 +219,10 @@ def main(argv=None) -> int:
             s_old = sweep_rate(old, args.sweep_samples)
             s_new = sweep_rate(ROOT, args.sweep_samples)
             print(
-                f"sweep, demo, {args.sweep_samples} single-cycle samples, 2 workers: "
-                f"old {s_old:.0f}/min, new {s_new:.0f}/min ({s_new / s_old:.2f}x)",
+                f"sweep, demo, {args.sweep_samples} single-cycle samples, 2 workers, whole "
+                f"study (start-up and outputs included): old {s_old[0]:.0f}/min, new "
+                f"{s_new[0]:.0f}/min; steady state: old {s_old[1]:.0f}/min, new "
+                f"{s_new[1]:.0f}/min",
                 flush=True,
             )
         if not args.skip_corroborate:
