@@ -22,7 +22,7 @@ import math
 
 import numpy as np
 
-from adaptive_wear.contact_kernel import _njit
+from adaptive_wear.contact_kernel import _njit, _project
 
 #: Offsets into the applied-load parameters (``applied_parameters``).
 P_MS, P_OFFSET, P_FORCE, P_AP_K, P_AP_DZ, P_AP_TOE = range(6)
@@ -139,28 +139,11 @@ def _applied(q, par, w, ap_force, ie_torque, g, k):
 def _finish(basis, gen, kc, q, medial_sign, applied_g, applied_k, out_g, out_k):
     """out_g = B^T gen + applied_g, out_k = B^T kc B + curvature + applied_k.
 
-    The projection in ``contact_kernel._project``'s order, then
+    ``contact_kernel._project`` (the projection), then
     ``simulator._add_basis_curvature``'s three entries, then the applied loads: the
     sequence of ``CycleSolver._evaluate``'s kernel path, value for value.
     """
-    for i in range(6):
-        acc = 0.0
-        for a in range(6):
-            acc += basis[a, i] * gen[a]
-        out_g[i] = acc
-    tmp = np.empty((6, 6))
-    for a in range(6):
-        for j in range(6):
-            acc = 0.0
-            for c in range(6):
-                acc += kc[a, c] * basis[c, j]
-            tmp[a, j] = acc
-    for i in range(6):
-        for j in range(6):
-            acc = 0.0
-            for a in range(6):
-                acc += basis[a, i] * tmp[a, j]
-            out_k[i, j] = acc
+    _project(basis, gen, kc, out_g, out_k)
     a = medial_sign * q[2]
     ci, si = math.cos(a), math.sin(a)
     cv, sv = math.cos(q[1]), math.sin(q[1])
