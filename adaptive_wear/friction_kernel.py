@@ -19,6 +19,7 @@ import math
 import numpy as np
 
 from adaptive_wear.contact_kernel import _njit, _pose
+from adaptive_wear.solver_kernel import SOLVED, _free_solve
 
 
 @_njit
@@ -102,33 +103,12 @@ def friction(x, n, pa, rot, org, rot0, org0, mu, eps_mm, gen, k):  # pragma: no 
 
 @_njit
 def _solve_small(h, g, out):  # pragma: no cover - compiled
-    """out = -h^-1 g for a small (k, k) h by Gaussian elimination with partial pivoting;
-    False when h is singular or not finite (then out is undefined)."""
-    m = h.shape[0]
-    a = h.copy()
-    b = -g.copy()
-    for col in range(m):
-        piv = col
-        for row in range(col + 1, m):
-            if abs(a[row, col]) > abs(a[piv, col]):
-                piv = row
-        if not (abs(a[piv, col]) > 0.0) or not math.isfinite(a[piv, col]):
-            return False
-        if piv != col:
-            for j in range(m):
-                a[col, j], a[piv, j] = a[piv, j], a[col, j]
-            b[col], b[piv] = b[piv], b[col]
-        for row in range(col + 1, m):
-            f = a[row, col] / a[col, col]
-            for j in range(col, m):
-                a[row, j] -= f * a[col, j]
-            b[row] -= f * b[col]
-    for row in range(m - 1, -1, -1):
-        s = b[row]
-        for j in range(row + 1, m):
-            s -= a[row, j] * out[j]
-        out[row] = s / a[row, row]
-    for j in range(m):
+    """out = -h^-1 g for a small (k, k) h (``solver_kernel._free_solve`` over all of its
+    rows); False when h is singular or not finite, or the solution is not (then out is
+    undefined)."""
+    if _free_solve(h, g, np.arange(h.shape[0]), out) != SOLVED:
+        return False
+    for j in range(len(out)):
         if not math.isfinite(out[j]):
             return False
     return True
