@@ -181,8 +181,19 @@ def test_panel_figure_split_falls_back_to_drawing_it_whole(tmp_path, monkeypatch
 def test_sweep_plots_drawn_at_once_are_the_serial_ones_and_in_the_manifest(
     library, tmp_path, monkeypatch, capsys
 ):
+    import threading
+    import time
+
     from adaptive_wear import sweep
 
+    # sweep._fork refuses to fork while other threads run (by design); threads that earlier
+    # tests in this process left (a Dask cluster's, e.g.) made this test order-dependent
+    deadline = time.monotonic() + 10.0
+    while threading.active_count() > 1 and time.monotonic() < deadline:
+        time.sleep(0.05)
+    if threading.active_count() > 1:
+        names = [t.name for t in threading.enumerate() if t is not threading.current_thread()]
+        pytest.skip(f"threads left by earlier tests in this process: {names}")
     forked = []
     real_fork = sweep._fork
     monkeypatch.setattr(sweep, "_fork", lambda work: forked.append(real_fork(work)) or forked[-1])
