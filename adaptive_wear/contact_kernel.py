@@ -45,6 +45,8 @@ import os
 
 import numpy as np
 
+from adaptive_wear import numpy_atan2
+
 try:  # pragma: no cover - depends on the environment
     if os.environ.get("ADAPTIVE_WEAR_NUMBA", "1") == "0":
         raise ImportError("disabled by ADAPTIVE_WEAR_NUMBA=0")
@@ -428,6 +430,62 @@ def _contact(
                         + kf[a, 3 * h + 2] * slip_map[b, 2]
                     )
     return nw
+
+
+@_njit
+def _evaluate(
+    pos,
+    nrm,
+    area,
+    thick,
+    rot,
+    org,
+    slip_map,
+    org0,
+    modulus,
+    log_law,
+    mu,
+    eps,
+    flat,
+    wall_cell,
+    grid,
+    nx,
+    nt,
+    lay,
+    atan2_fn,
+    atan2_data,
+    pose_T,
+    s0,
+    s1,
+    cell,
+    base,
+    corners,
+    walled_n,
+    ptrs,
+    depth,
+    pressure,
+    dp_dd,
+    walled,
+    gen,
+    kc,
+):
+    """One evaluation in one compiled call: ``_to_femoral``, the two Newton passes with
+    numpy's own arctan2 loop between them (``numpy_atan2``: at address atan2_fn, numpy's
+    bits), and ``_contact``; the same operations as ``loads``' separate calls, without the
+    returns to Python between them. Arguments: those of the pieces (``loads``); ptrs (7,)
+    int64 scratch of the arctan2 call. Returns ``_contact``'s count of walled nodes."""
+    _to_femoral(pos, nrm, rot, org, pose_T, s0, walled_n)
+    numpy_atan2.arctan2_into(atan2_fn, atan2_data, s0[1], s0[2], s0[1], ptrs)
+    _newton(pose_T, s0, s1, cell, base, corners, walled_n, flat, wall_cell, grid, nx, nt, lay)
+    numpy_atan2.arctan2_into(atan2_fn, atan2_data, s1[1], s1[2], s1[1], ptrs)
+    _newton(pose_T, s1, s0, cell, base, corners, walled_n, flat, wall_cell, grid, nx, nt, lay)
+    no_index = np.empty(0, dtype=np.int64)
+    no_depth = np.empty(0)
+    no_normal = np.empty((0, 3))
+    args = (s0, walled_n, pos, nrm, area, thick, rot, org, slip_map, org0, modulus, log_law)
+    return _contact(
+        *args, mu, eps, no_index, no_depth, no_normal, depth, pressure, dp_dd, walled, gen, kc
+    )
 
 
 #: Nodes per leaf of the band search's spatial index (about: a leaf is a cube of side
@@ -1197,6 +1255,42 @@ def band_index(foundation) -> tuple:
     return index
 
 
+def gap_lipschitz(field) -> float:
+    """Largest |grad g| of the gap g = rho - r(x, theta) where g >= 0 (cached on the field).
+
+    |grad g|^2 = 1 + (dr/dx)^2 + (dr/dtheta / rho)^2 (e_rho, e_x, e_theta orthonormal). On
+    a bilinear cell |dr/dx| and |dr/dtheta| are at most its largest edge differences over
+    the cell size, and g >= 0 means rho >= r >= the cell's smallest corner radius, so
+    sqrt(1 + s_x^2 + (s_t / r_min)^2) bounds |grad g| there; the largest over the cells
+    with four corners (the surface and its edge walls, ``foundation.EDGE_WALL_SLOPE``) is
+    returned, rounded up by 1e-9 relative (+inf if a cell's smallest corner radius is not
+    positive). A point whose gap drops from at least m to below 0 along a path through
+    those cells travels at least m / (this) on it: ``CycleSolver._complete``'s skip rule.
+    The demo's surface cells give 2.76 and its wall cells 3.73 (a wall corner falls along
+    both x and theta, 2.5 a cell each).
+    """
+    cached = getattr(field, "_gap_lipschitz", None)
+    if cached is not None:
+        return cached
+    from adaptive_wear.foundation import EDGE_LAYERS
+
+    nx, nt = field.radius.shape
+    lay = int(EDGE_LAYERS)
+    padded = field._flat.reshape(nx + 2 * lay, nt + 2 * lay)
+    r00, r10, r01, r11 = padded[:-1, :-1], padded[1:, :-1], padded[:-1, 1:], padded[1:, 1:]
+    dx = abs(float(field.x[1] - field.x[0])) if nx > 1 else 1.0
+    dt = abs(float(field.theta[1] - field.theta[0])) if nt > 1 else 1.0
+    with np.errstate(invalid="ignore", divide="ignore"):
+        sx = np.maximum(np.abs(r10 - r00), np.abs(r11 - r01)) / dx
+        st = np.maximum(np.abs(r01 - r00), np.abs(r11 - r10)) / dt
+        rmin = np.minimum(np.minimum(r00, r01), np.minimum(r10, r11))
+        lip = np.sqrt(1.0 + sx * sx + (st / np.where(rmin > 0.0, rmin, 0.0)) ** 2)
+    lip = lip[np.isfinite(sx) & np.isfinite(st)]
+    value = float(lip.max(initial=1.0)) * (1.0 + 1e-9)
+    object.__setattr__(field, "_gap_lipschitz", value)
+    return value
+
+
 #: False: every ``band`` call is a fresh ``band_search`` (no super-band kept).
 BAND_CACHE = False
 #: The window of a super-band (``_BandCache``): how far its pose's flexion-free frame may
@@ -1428,19 +1522,20 @@ def _work(foundation, k: int) -> tuple:
     """Scratch arrays of ``loads`` for k nodes, kept on the foundation between evaluations
     (a step's evaluations share the band): pose_T, the two Newton states (6, k), cell
     (3, k), corners (4, k), base (k,) int, walled flags (k,) bool, walled nodes (k,) int,
-    and the rows of the states that arctan2 takes and writes (y, z of state 0, of state 1).
+    the rows of the states that arctan2 takes and writes (y, z of state 0, of state 1) and
+    the (7,) int64 scratch of ``numpy_atan2.arctan2_into``.
 
     Rows of k values (structure of arrays), each block contiguous: the Newton loops run
     along contiguous rows, which LLVM vectorises.
     """
-    work = getattr(foundation, "_kernel_scratch", None)
+    work = getattr(foundation, "_kernel_work", None)
     if work is not None and work[0] == k:
         return work[1]
-    room = getattr(foundation, "_kernel_room", None)
+    room = getattr(foundation, "_kernel_work_room", None)
     if room is None or room[0] < k:
         n = max(int(k * BAND_ROOM), 16)
         room = (n, np.empty(25 * n), np.empty(2 * n, dtype=np.int64), np.empty(n, dtype=np.bool_))
-        foundation._kernel_room = room
+        foundation._kernel_work_room = room
     _, flt, ints, flags = room
     blocks, start = [], 0
     for rows in (6, 6, 6, 3, 4):
@@ -1448,8 +1543,9 @@ def _work(foundation, k: int) -> tuple:
         start += rows * k
     pose_T, s0, s1, cell, corners = blocks
     atan = (s0[1], s0[2], s1[1], s1[2])
-    work = (pose_T, s0, s1, cell, corners, ints[:k], flags[:k], ints[k : 2 * k], atan)
-    foundation._kernel_scratch = (k, work)
+    ptrs = np.zeros(7, dtype=np.int64)
+    work = (pose_T, s0, s1, cell, corners, ints[:k], flags[:k], ints[k : 2 * k], atan, ptrs)
+    foundation._kernel_work = (k, work)
     return work
 
 
@@ -1465,38 +1561,66 @@ def loads(foundation, rotation, origin, nodes, prev, mu: float, eps_mm: float):
     prev : (rotation, origin) of the femur at the previous step (friction slip). The
     stiffness is d(gen)/d(rigid motion of the femur), the friction's with the femur's turn
     since the previous step (``simulator._friction_stiffness`` with ``turn``). One compiled
-    pass (``_contact``); nodes under an edge wall get the reference root search.
+    call (``_evaluate``; the pieces with numpy's arctan2 from Python between them when
+    ``numpy_atan2.loop()`` is None); nodes under an edge wall get the reference root
+    search. The five arrays are views of one new buffer (one allocation a call).
     """
     flat, wall_cell, grid, nx, nt, lay, _ = field_grid(foundation.field)
     # plain arguments, no numpy call that is not needed: each costs about a microsecond,
     # and an evaluation is a few hundred (the poses come from ``pose``: float arrays)
     rot, org = rotation, origin
     rot0, org0 = prev
-    law = (float(foundation.modulus), foundation.law == "log", float(mu), float(eps_mm))
-    field = (flat, wall_cell, grid, nx, nt, lay)
+    modulus, log_law = float(foundation.modulus), foundation.law == "log"
     k = len(nodes.positions)
-    pose_T, s0, s1, cell, corners, base, walled_n, walled, (y0, z0, y1, z1) = _work(foundation, k)
+    work = _work(foundation, k)
+    pose_T, s0, s1, cell, corners, base, walled_n, walled, (y0, z0, y1, z1), ptrs = work
     slip_map = rot @ rot0.T  # numpy's product, the reference path's rounding
-    _to_femoral(nodes.positions, nodes.normals, rot, org, pose_T, s0, walled_n)
-    # numpy's vectorised arctan2 between the compiled passes (libm's atan2 in numba costs
-    # five times as much); a state's row 1 holds -y on the way in and the angle on the way out
-    np.arctan2(y0, z0, out=y0)
-    _newton(pose_T, s0, s1, cell, base, corners, walled_n, *field)
-    np.arctan2(y1, z1, out=y1)
-    _newton(pose_T, s1, s0, cell, base, corners, walled_n, *field)
-    args = (s0, walled_n, nodes.positions, nodes.normals, nodes.areas, nodes.thickness)
-    args += (rot, org, slip_map, org0, *law)
-    d, pressure, dp, gen, kc = np.empty(k), np.empty(k), np.empty(k), np.empty(6), np.empty((6, 6))
-    out = (d, pressure, dp, walled, gen, kc)
-    nw = _contact(*args, _NO_INDEX, _NO_DEPTH, _NO_NORMAL, *out)
+    buf = np.empty(3 * k + 42)
+    d, pressure, dp = buf[:k], buf[k : 2 * k], buf[2 * k : 3 * k]
+    gen, kc = buf[3 * k : 3 * k + 6], buf[3 * k + 6 :].reshape(6, 6)
+    pos, nrm = nodes.positions, nodes.normals
+    atan2 = (_ATAN2[0] if _ATAN2 else _atan2_loop()) if USE_NUMPY_LOOP else None
+    if atan2 is not None:
+        nw = _evaluate(
+            pos, nrm, nodes.areas, nodes.thickness, rot, org, slip_map, org0, modulus,
+            log_law, float(mu), float(eps_mm), flat, wall_cell, grid, nx, nt, lay, *atan2,
+            pose_T, s0, s1, cell, base, corners, walled_n, ptrs, d, pressure, dp, walled,
+            gen, kc,
+        )  # fmt: skip
+    else:
+        field = (flat, wall_cell, grid, nx, nt, lay)
+        _to_femoral(pos, nrm, rot, org, pose_T, s0, walled_n)
+        # numpy's vectorised arctan2 between the compiled passes; a state's row 1 holds -y
+        # on the way in and the angle on the way out
+        np.arctan2(y0, z0, out=y0)
+        _newton(pose_T, s0, s1, cell, base, corners, walled_n, *field)
+        np.arctan2(y1, z1, out=y1)
+        _newton(pose_T, s1, s0, cell, base, corners, walled_n, *field)
+        args = (s0, walled_n, pos, nrm, nodes.areas, nodes.thickness, rot, org, slip_map)
+        args += (org0, modulus, log_law, float(mu), float(eps_mm))
+        nw = _contact(*args, _NO_INDEX, _NO_DEPTH, _NO_NORMAL, d, pressure, dp, walled, gen, kc)
     if nw:
         # again with the reference root search's depths and normals at those nodes
         w = walled[:nw].copy()
         dw, nuw = foundation.penetration(rotation, origin, _subset(nodes, w))
         fixed = np.full(k, -1, dtype=np.int64)
         fixed[w] = np.arange(nw)
-        _contact(*args, fixed, dw, np.ascontiguousarray(nuw), *out)
+        args = (s0, walled_n, pos, nrm, nodes.areas, nodes.thickness, rot, org, slip_map)
+        args += (org0, modulus, log_law, float(mu), float(eps_mm))
+        _contact(*args, fixed, dw, np.ascontiguousarray(nuw), d, pressure, dp, walled, gen, kc)
     return pressure, dp, d, gen, kc
+
+
+#: numpy's arctan2 loop for ``_evaluate`` (``numpy_atan2.loop()``), found on first use;
+#: USE_NUMPY_LOOP False keeps the separate calls with np.arctan2 from Python (tests).
+_ATAN2: list = []
+USE_NUMPY_LOOP = True
+
+
+def _atan2_loop():
+    found = numpy_atan2.loop()
+    _ATAN2.append(found)
+    return found
 
 
 #: False routes every evaluation through the numpy reference path (tests, benchmarks).
