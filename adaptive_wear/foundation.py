@@ -144,7 +144,11 @@ class FemoralField:
         """
         if rays_per_cast < 1:
             raise ValueError(f"rays_per_cast must be at least 1, got {rays_per_cast}")
-        tm = mesh.to_trimesh()
+        from meshing.thickness import ray_intersector
+
+        # not cached: the field is cast once per geometry, and a cached scene would live
+        # as long as the femoral mesh (the build's own scenes are dropped too)
+        caster = ray_intersector(mesh, cache=False)
         v = mesh.vertices
         rho_far = float(np.sqrt(v[:, 1] ** 2 + v[:, 2] ** 2).max()) + 1.0
         x0, x1 = v[:, 0].min(), v[:, 0].max()
@@ -163,7 +167,7 @@ class FemoralField:
             ns = np.column_stack([np.zeros(len(k)), -sin_t[j], -cos_t[j]])
             zero = np.zeros(len(k))
             origins = np.column_stack([xs[k // nt], zero, zero]) + rho_far * ns
-            locations, index_ray, _ = tm.ray.intersects_location(origins, -ns, multiple_hits=False)
+            locations, index_ray, _ = caster.intersects_location(origins, -ns, multiple_hits=False)
             radius[start + index_ray] = np.einsum("ij,ij->i", locations, ns[index_ray])
         radius = radius.reshape(nx, nt)
         radius[radius <= 0] = np.nan

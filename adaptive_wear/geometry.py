@@ -33,6 +33,43 @@ MIN_SIZE_MM = 5.0
 MAX_SIZE_MM = 300.0
 
 
+class _Deferred:
+    """A Geometry fact computed at its first read: ``fn(*args)``.
+
+    For reports no step of the build depends on and no input can fail (the orientation
+    told from the shape of a generated pair, the femur's manifold report): the build
+    skips their cost (0.2 s of a 0.7 s demo build, issue 15) and ``check``, the geometry
+    report and the summary still get the same values. Picklable when ``fn`` and ``args`` are.
+    """
+
+    def __init__(self, fn, *args):
+        self.fn, self.args = fn, args
+
+    def __call__(self):
+        return self.fn(*self.args)
+
+
+class _LazyField:
+    """Data descriptor of a dataclass field that may hold a :class:`_Deferred`: the first
+    read computes it and keeps the value."""
+
+    def __set_name__(self, owner, name):
+        self.slot = "_lazy_" + name
+
+    def __get__(self, obj, objtype=None):
+        if obj is None:
+            return None
+        value = obj.__dict__.get(self.slot)
+        if isinstance(value, _Deferred):
+            value = value()
+            obj.__dict__[self.slot] = value
+        return value
+
+    def __set__(self, obj, value):
+        # the dataclass passes the descriptor itself as the field's default
+        obj.__dict__[self.slot] = None if value is self else value
+
+
 @dataclass(frozen=True, eq=False)
 class Geometry:
     """Insert and femoral component of a case, in T (mm).
@@ -56,8 +93,8 @@ class Geometry:
     thickness_mm: np.ndarray
     thickness_measured: bool = True
     insert_report: object = field(default=None, repr=False)
-    femoral_report: object = field(default=None, repr=False)
-    orientation: object = field(default=None, repr=False)
+    femoral_report: object = field(default=_LazyField(), repr=False)
+    orientation: object = field(default=_LazyField(), repr=False)
     flexion_axis: object = field(default=None, repr=False)
     input_axes: dict = field(default_factory=dict, repr=False)
 
@@ -120,14 +157,12 @@ def build_geometry(case) -> Geometry:
         femoral, axis_fit = _femoral_frame(case, fem_spec, femoral_mesh_T)
     elif "generator" in fem_spec:
         femoral = _place(case, fem_spec, femoral, insert)
-        orientation = _check_orientation(case, geo, insert, _femur_in_T(femoral))
+        if "file" in ins_spec:
+            orientation = _check_orientation(case, geo, insert, _femur_in_T(femoral))
+        else:  # a generated pair defines T: nothing to judge, the report waits for a reader
+            orientation = _Deferred(_reported_orientation, femoral, insert.mesh, None)
     else:  # an imported femur checked alone before its generated insert: report with both
-        from meshing.orientation import detect_orientation
-
-        try:
-            orientation = detect_orientation(femur=_femur_in_T(femoral), insert=insert.mesh)
-        except (ValueError, IndexError):
-            pass
+        orientation = _Deferred(_reported_orientation, femoral, insert.mesh, orientation)
 
     if "file" in fem_spec and fem_spec.get("seat", "as-given") == "touch":
         femoral = _touch(case, fem_spec, femoral, insert)
@@ -142,7 +177,6 @@ def build_geometry(case) -> Geometry:
         )
     thickness, measured = _thickness(case, insert, nodes, ins_key, ins_spec)
 
-    from meshing.manifold_check import check_solid
     from meshing.mesh_io import axes_matrix
 
     input_axes = {
@@ -157,7 +191,8 @@ def build_geometry(case) -> Geometry:
         thickness_mm=thickness,
         thickness_measured=measured,
         insert_report=report,
-        femoral_report=check_solid(femoral.mesh, min_quality=0.0),
+        # a report only (nothing refuses a femur on it): computed when read
+        femoral_report=_Deferred(_femoral_report, femoral.mesh),
         orientation=orientation,
         flexion_axis=axis_fit,
         input_axes=input_axes,
@@ -165,6 +200,27 @@ def build_geometry(case) -> Geometry:
     _refuse_deep_seating(case, fem_spec, geometry)
     _release_ray_scenes(insert.mesh, femoral.mesh)
     return geometry
+
+
+def _reported_orientation(femoral, insert_mesh, fallback):
+    """The orientation told from the shapes, for the report only (no input to refuse: a
+    generated pair, or an imported femur already judged alone); ``fallback`` when the
+    detection cannot run. Drops the insert's ray scene afterwards, as the build does."""
+    from meshing.orientation import detect_orientation
+
+    try:
+        return detect_orientation(femur=_femur_in_T(femoral), insert=insert_mesh)
+    except (ValueError, IndexError):
+        return fallback
+    finally:
+        _release_ray_scenes(insert_mesh)
+
+
+def _femoral_report(mesh):
+    """The femur's manifold report (topology; triangle quality reported, not gated)."""
+    from meshing.manifold_check import check_solid
+
+    return check_solid(mesh, min_quality=0.0)
 
 
 def _release_ray_scenes(*meshes) -> None:

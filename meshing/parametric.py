@@ -240,8 +240,14 @@ def _footprint_points(ml: float, ap: float, h: float) -> tuple[np.ndarray, np.nd
     lattice = np.column_stack([x.ravel(), y.ravel()])
     inside = footprint_inside(lattice[:, 0], lattice[:, 1], ml_size_mm=ml, ap_size_mm=ap)
     lattice = lattice[inside]
-    dist, _ = cKDTree(dense).query(lattice)
-    interior = lattice[dist > 0.6 * h]
+    # only "closer than 0.6 h to the curve or not" matters: a bounded query prunes the
+    # kd-tree search (an interior point's nearest curve point among thousands at nearly the
+    # same distance visited most of the tree: 0.1 s at h = 1 mm, 5.6 s at 0.29 mm, against
+    # 0.01 and 0.1 s). Beyond the bound the distance is inf (kept, as it is > 0.6 h); the
+    # bound is a hair above 0.6 h so a distance of exactly 0.6 h is still computed and dropped.
+    near = 0.6 * h
+    dist, _ = cKDTree(dense).query(lattice, distance_upper_bound=near * (1.0 + 1e-9))
+    interior = lattice[dist > near]
     return boundary, interior
 
 
@@ -257,13 +263,15 @@ def _footprint_triangulation(ml: float, ap: float, h: float):
     tri[cross < 0] = tri[cross < 0][:, ::-1]
     loop = len(interior) + np.arange(len(boundary))
     # the boundary of the triangulation must be exactly the loop
+    # edges as one int64 each (i * n + j): 1-D unique instead of the slower row-unique
     e = tri[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
-    key = np.sort(e, axis=1)
-    _, inv, cnt = np.unique(key, axis=0, return_inverse=True, return_counts=True)
-    bnd = e[cnt[inv.ravel()] == 1]
+    n_pts = np.int64(len(pts))
+    key = e.min(axis=1) * n_pts + e.max(axis=1)
+    _, inv, cnt = np.unique(key, return_inverse=True, return_counts=True)
+    bnd = e[cnt[inv] == 1]
     expected = np.column_stack([loop, np.roll(loop, -1)])
     if len(bnd) != len(expected) or not np.array_equal(
-        np.unique(bnd, axis=0), np.unique(expected, axis=0)
+        np.unique(bnd[:, 0] * n_pts + bnd[:, 1]), np.unique(expected[:, 0] * n_pts + expected[:, 1])
     ):
         raise RuntimeError("footprint triangulation does not match its boundary loop")
     if np.any(np.abs(cross) < 1e-12 * h * h):

@@ -18,26 +18,30 @@ from meshing.surface import TriMesh
 _INTERSECTORS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 
-def ray_intersector(mesh: TriMesh):
-    """A trimesh ray intersector for ``mesh``, built once per ``TriMesh`` object and cached.
+def ray_intersector(mesh: TriMesh, *, cache: bool = True):
+    """A ray intersector for ``mesh``, built once per ``TriMesh`` object and cached.
 
-    Returns ``trimesh.ray.ray_pyembree.RayMeshIntersector`` when embree is available, else
-    ``trimesh.ray.ray_triangle.RayMeshIntersector``. Both offer ``intersects_id`` and
-    ``intersects_any``.
+    Returns ``meshing.raycast.EmbreeIntersector`` when embree is available (trimesh's
+    embree intersector's arithmetic on the TriMesh's arrays, bit-identical to it, without
+    importing trimesh), else ``trimesh.ray.ray_triangle.RayMeshIntersector``. Both offer
+    ``intersects_id``, ``intersects_location`` and ``intersects_any``.
+
+    cache : False for a one-off caster that should not keep its scene for as long as the
+        mesh lives (a cached one is reused, not stored otherwise).
     """
     hit = _INTERSECTORS.get(mesh)
     if hit is not None:
         return hit
-    tm = mesh.to_trimesh()
-    try:
-        from trimesh.ray.ray_pyembree import RayMeshIntersector
+    from meshing import raycast
 
-        inter = RayMeshIntersector(tm, scale_to_box=True)
-    except Exception:  # pragma: no cover - embree missing
+    if raycast.available():
+        inter = raycast.EmbreeIntersector(mesh.vertices, mesh.faces)
+    else:  # pragma: no cover - embree missing
         from trimesh.ray.ray_triangle import RayMeshIntersector
 
-        inter = RayMeshIntersector(tm)
-    _INTERSECTORS[mesh] = inter
+        inter = RayMeshIntersector(mesh.to_trimesh())
+    if cache:
+        _INTERSECTORS[mesh] = inter
     return inter
 
 
