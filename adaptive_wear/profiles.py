@@ -30,6 +30,7 @@ load their own CSV with :func:`load_profile_csv`.
 from __future__ import annotations
 
 import csv
+import functools
 import io
 import math
 from dataclasses import dataclass, field
@@ -464,22 +465,34 @@ def periodic_pchip(knots) -> PchipInterpolator:
     return PchipInterpolator(tt, yy)
 
 
-def builtin_profile(name: str) -> Profile:
-    """A built-in approximation (see :data:`BUILTIN_NOTES`), sampled every 0.5 %."""
-    if name not in BUILTIN:
-        raise KeyError(name)
+@functools.cache
+def _builtin_samples(name: str) -> tuple[np.ndarray, tuple]:
+    """The built-in profile's times and (column, values) pairs, computed once per process
+    (four scipy PCHIP fits, 12 ms of every CycleModel; read-only arrays, and each
+    :func:`builtin_profile` call copies them into its own Profile)."""
     t = 100.0 * np.arange(_BUILTIN_POINTS) / _BUILTIN_POINTS
     knots = {"flexion_deg": _FLEXION, "axial_force_N": _AXIAL}
     if BUILTIN[name] == "displacement":
         knots |= {"ap_mm": _AP_MM, "ie_deg": _IE_DEG}
     else:
         knots |= {"ap_force_N": _AP_FORCE_N, "ie_torque_Nm": _IE_TORQUE_NM}
-    cols = {c: periodic_pchip(k)(t) for c, k in knots.items()}
+    cols = tuple((c, periodic_pchip(k)(t)) for c, k in knots.items())
+    for _, v in cols:
+        v.setflags(write=False)
+    t.setflags(write=False)
+    return t, cols
+
+
+def builtin_profile(name: str) -> Profile:
+    """A built-in approximation (see :data:`BUILTIN_NOTES`), sampled every 0.5 %."""
+    if name not in BUILTIN:
+        raise KeyError(name)
+    t, cols = _builtin_samples(name)
     return Profile(
         name=name,
         control=BUILTIN[name],
         time_pct=t,
-        columns=cols,
+        columns=dict(cols),
         approximate=True,
         description=BUILTIN_NOTES[name],
         source="built-in",

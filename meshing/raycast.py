@@ -146,9 +146,10 @@ class EmbreeIntersector:
         result_ray_idx = [np.zeros(0, dtype=np.int64)]
         result_locations = [np.zeros((0, 3), dtype=np.float64)]
         if multiple_hits or return_locations:
+            plane_origins, plane_normals = self._plane_data()
+        if multiple_hits:  # the first pass needs no offsets
             base_offset = max(_RAY_OFFSET_FLOOR, self.mesh_scale * _RAY_OFFSET_FACTOR)
             ray_offsets = ray_directions * base_offset
-            plane_origins, plane_normals = self._plane_data()
         last_hit = np.full(len(ray_origins), -1, dtype=np.int64)
         live = np.arange(len(ray_origins))
         for _depth in range(max_hits):
@@ -161,6 +162,19 @@ class EmbreeIntersector:
             if not multiple_hits and not return_locations:
                 result_triangle.append(hit_tris)
                 result_ray_idx.append(hit_rays)
+                break
+            if not multiple_hits:
+                # first hits with locations: no ray was stepped off a face yet, so none is
+                # stuck (trimesh's duplicate test is all False here)
+                new_origins, valid = _planes_lines(
+                    plane_origins[hit_tris],
+                    plane_normals[hit_tris],
+                    ray_origins[hit_rays],
+                    ray_directions[hit_rays],
+                )
+                result_locations.append(new_origins)
+                result_triangle.append(hit_tris[valid])
+                result_ray_idx.append(hit_rays[valid])
                 break
             # a ray reported on the face it was stepped off is stuck there (precision)
             dupe = last_hit[hit_rays] == hit_tris
@@ -178,8 +192,6 @@ class EmbreeIntersector:
             result_locations.append(new_origins)
             result_triangle.append(ok_tris)
             result_ray_idx.append(ok_rays)
-            if not multiple_hits:
-                break
             ray_origins[ok_rays] = new_origins + ray_offsets[ok_rays]
             ray_offsets[ok_rays] = ray_directions[ok_rays] * base_offset
             ray_offsets[dupe_rays] *= 2.0

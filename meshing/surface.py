@@ -126,8 +126,13 @@ class TriMesh:
     @cached_property
     def edges_unique(self) -> np.ndarray:
         """(e, 2) int: each undirected edge once, sorted vertex ids."""
-        e = np.sort(self.faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1)
-        return np.unique(e, axis=0)
+        e = self.faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
+        # one int64 key per edge, (low id) * n + high id: its numeric order is the rows'
+        # lexicographic order, so this is np.unique(sorted pairs, axis=0) (same rows, same
+        # order) at a 1-D sort's cost (axis=0 sorts structured rows: 4x slower)
+        n = np.int64(max(self.n_vertices, 1))
+        key = np.unique(np.minimum(e[:, 0], e[:, 1]) * n + np.maximum(e[:, 0], e[:, 1]))
+        return np.column_stack([key // n, key % n]).astype(self.faces.dtype, copy=False)
 
     @cached_property
     def is_watertight_oriented(self) -> bool:
