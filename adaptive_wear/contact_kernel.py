@@ -244,65 +244,41 @@ def _atan2_rough(y, x):
     return r
 
 
+#: The loaded nodes' table of ``_contact`` (``_select`` writes it, ``_terms`` and the
+#: sums read it): chunks of CHUNK_NODES nodes, each CHUNK_ROWS rows of CHUNK_NODES values,
+#: flat, so that every access of a chunk is at a constant offset from one pointer (LLVM
+#: vectorises ``_terms`` then; rows of separate arrays need more runtime alias checks than
+#: it makes). Rows 0-12 the inputs: depth, p A, dp/dd A, the femoral normal's source
+#: (grad g, or the fixed normal), its flag (1.0 fixed), the node's normal and position;
+#: rows 13-63 the terms (``_terms``).
+CHUNK_NODES = 64
+CHUNK_ROWS = 64
+CHUNK = CHUNK_NODES * CHUNK_ROWS
+
+
+def _table_size(k: int) -> int:
+    """Length of the table for up to k loaded nodes."""
+    return -(-k // CHUNK_NODES) * CHUNK
+
+
 @_njit
-def _contact(
-    newton,
-    walled_n,
-    pos,
-    nrm,
-    area,
-    thick,
-    rot,
-    org,
-    slip_map,
-    org0,
-    modulus,
-    log_law,
-    mu,
-    eps,
-    fixed,
-    fixed_d,
-    fixed_nu,
-    depth,
-    pressure,
-    dp_dd,
-    walled,
-    gen,
-    kc,
-):
-    """The femoral normals, pressures and loads of every node, in one pass.
-
-    newton : (6, k) the last Newton pass's out (``_newton_step``): row 0 the depths (mm),
-    rows 3-5 grad g at the last iteration's points (femoral frame); walled_n : (k,) their
-    edge-wall flags.
-    pos, nrm : (k, 3) tibial-frame node positions mm and unit
-    normals, area (k,) mm^2, thick (k,) mm; rot, org : the femur's pose; slip_map : R R0^T
-    and org0 : the previous step's origin (friction slip: the previous position of the
-    femoral point at x is (x - o) R R0^T + o0, row vectors); log_law : True for the log
-    law (continued linearly beyond 0.9 h), else linear. fixed : (k,) int, or (0,) for none:
-    where >= 0, the row of fixed_d (w,) and fixed_nu (w, 3) that replaces the node's depth
-    and unit femoral normal (the reference root search of the nodes under an edge wall).
-
-    Out (arrays returned by a numba function cost a microsecond each to box): depth (k,) mm
-    (-1 off the field), pressure (k,) MPa, dp/dd (k,) MPa/mm, walled (k,) int whose first
-    w entries (w returned) are the nodes whose cells touch an edge wall (their loads are
-    left out when ``fixed`` is empty), gen (6,) force and moment on the femur, kc (6, 6)
-    their derivative with respect to
-    a rigid motion of the femur (translation, rotation about the femoral origin), tibial
-    frame: the normal part with the penetration Jacobian, the moment-arm term [F]x, and the
-    friction part of ``simulator._friction_stiffness`` with the femur's turn A = R0 R^T
-    since the previous step, K = sum c [D; [r]x D] [I, -[r']x] diag(A, A), r' = A r.
-    """
+def _select(
+    newton, walled_n, pos, nrm, area, thick, modulus, log_law, fixed, fixed_d, fixed_nu,
+    depth, pressure, dp_dd, walled, t,
+):  # fmt: skip
+    """The per-node pass of ``_contact`` (scalar: branches and the log law's log1p): depth,
+    edge-wall list, pressure and dp/dd of every node, and the inputs of the loaded nodes
+    (p > 0), in node order, into the table t (``_table``). Returns
+    (nw, nc): the walled nodes and the loaded nodes."""
     k = pos.shape[0]
     has_fixed = fixed.shape[0] > 0
-    pressure[:] = 0.0
-    dp_dd[:] = 0.0
-    gen[:] = 0.0
-    kc[:, :] = 0.0
     nw = 0
-    kf = np.zeros((6, 6))  # the friction stiffness before its factor diag(A, A)
+    nc = 0
     s0 = 0.9  # foundation.LOG_LAW_LINEAR_FROM
+    CN = CHUNK_NODES
     for i in range(k):
+        pressure[i] = 0.0
+        dp_dd[i] = 0.0
         fix = has_fixed and fixed[i] >= 0
         d = fixed_d[fixed[i]] if fix else newton[0, i]
         if not np.isfinite(d):
@@ -313,19 +289,7 @@ def _contact(
             nw += 1
             continue
         if d <= 0.0:
-            continue  # about half of a band: no normal to form
-        if fix:
-            v0, v1, v2 = fixed_nu[fixed[i], 0], fixed_nu[fixed[i], 1], fixed_nu[fixed[i], 2]
-        else:
-            # the femoral surface's unit normal in T (R grad g / |grad g|)
-            g0, g1, g2 = newton[3, i], newton[4, i], newton[5, i]
-            gn = math.sqrt(g0 * g0 + g1 * g1 + g2 * g2)
-            g0 /= gn
-            g1 /= gn
-            g2 /= gn
-            v0 = rot[0, 0] * g0 + rot[0, 1] * g1 + rot[0, 2] * g2
-            v1 = rot[1, 0] * g0 + rot[1, 1] * g1 + rot[1, 2] * g2
-            v2 = rot[2, 0] * g0 + rot[2, 1] * g1 + rot[2, 2] * g2
+            continue  # about half of a band
         h = thick[i]
         if log_law:
             s = d / h
@@ -340,77 +304,251 @@ def _contact(
         dp_dd[i] = dp
         if not pr > 0.0:
             continue
-        n0, n1, n2 = nrm[i, 0], nrm[i, 1], nrm[i, 2]
-        x0, x1, x2 = pos[i, 0], pos[i, 1], pos[i, 2]
-        r0, r1, r2 = x0 - org[0], x1 - org[1], x2 - org[2]
-        # penetration Jacobian (6,): [nu, (c - o) x nu] / -(nu . n), c the contact point
-        c0, c1, c2 = x0 - d * n0 - org[0], x1 - d * n1 - org[1], x2 - d * n2 - org[2]
-        nun = v0 * n0 + v1 * n1 + v2 * n2
-        if not nun < -0.2:
-            nun = -1.0
-        sc = -1.0 / nun
-        j0, j1, j2 = v0 * sc, v1 * sc, v2 * sc
-        j3 = (c1 * v2 - c2 * v1) * sc
-        j4 = (c2 * v0 - c0 * v2) * sc
-        j5 = (c0 * v1 - c1 * v0) * sc
-        pa = pr * area[i]
-        e0, e1, e2 = n0, n1, n2
-        if mu > 0.0:
-            # the previous-step lever r' = A r and the tangential slip x - (r' + o0)
-            q0 = r0 * slip_map[0, 0] + r1 * slip_map[1, 0] + r2 * slip_map[2, 0]
-            q1 = r0 * slip_map[0, 1] + r1 * slip_map[1, 1] + r2 * slip_map[2, 1]
-            q2 = r0 * slip_map[0, 2] + r1 * slip_map[1, 2] + r2 * slip_map[2, 2]
-            y0 = x0 - (q0 + org0[0])
-            y1 = x1 - (q1 + org0[1])
-            y2 = x2 - (q2 + org0[2])
-            yn = y0 * n0 + y1 * n1 + y2 * n2
-            y0 -= yn * n0
-            y1 -= yn * n1
-            y2 -= yn * n2
-            size = math.sqrt(y0 * y0 + y1 * y1 + y2 * y2 + eps * eps)
-            u0, u1, u2 = y0 / size, y1 / size, y2 / size
-            e0 -= mu * u0
-            e1 -= mu * u1
-            e2 -= mu * u2
-            c = -mu * pa / size
-            # rows of M = [D; [r]x D], D = I - n n^T - u u^T, ([r]x D)[a, b] = (r x D[:, b])_a
-            d00 = 1.0 - n0 * n0 - u0 * u0
-            d11 = 1.0 - n1 * n1 - u1 * u1
-            d22 = 1.0 - n2 * n2 - u2 * u2
-            d01 = -n0 * n1 - u0 * u1
-            d02 = -n0 * n2 - u0 * u2
-            d12 = -n1 * n2 - u1 * u2
-            rows = (
-                (d00, d01, d02),
-                (d01, d11, d12),
-                (d02, d12, d22),
-                (r1 * d02 - r2 * d01, r1 * d12 - r2 * d11, r1 * d22 - r2 * d12),
-                (r2 * d00 - r0 * d02, r2 * d01 - r0 * d12, r2 * d02 - r0 * d22),
-                (r0 * d01 - r1 * d00, r0 * d11 - r1 * d01, r0 * d12 - r1 * d02),
-            )
-            # row a of M [I, -[r']x] is [M_a, r' x M_a]
-            for a in range(6):
-                ma0, ma1, ma2 = rows[a]
-                kf[a, 0] += c * ma0
-                kf[a, 1] += c * ma1
-                kf[a, 2] += c * ma2
-                kf[a, 3] += c * (q1 * ma2 - q2 * ma1)
-                kf[a, 4] += c * (q2 * ma0 - q0 * ma2)
-                kf[a, 5] += c * (q0 * ma1 - q1 * ma0)
-        l0, l1, l2 = pa * e0, pa * e1, pa * e2
-        gen[0] += l0
-        gen[1] += l1
-        gen[2] += l2
-        gen[3] += r1 * l2 - r2 * l1
-        gen[4] += r2 * l0 - r0 * l2
-        gen[5] += r0 * l1 - r1 * l0
-        q = dp * area[i]
-        w0, w1, w2 = q * e0, q * e1, q * e2
-        wv = (w0, w1, w2, r1 * w2 - r2 * w1, r2 * w0 - r0 * w2, r0 * w1 - r1 * w0)
-        jv = (j0, j1, j2, j3, j4, j5)
-        for a in range(6):
-            for b in range(6):
-                kc[a, b] += wv[a] * jv[b]
+        t[o] = d
+        t[o + 1 * CN] = pr * area[i]
+        t[o + 2 * CN] = dp * area[i]
+        if fix:
+            t[o + 3 * CN] = fixed_nu[fixed[i], 0]
+            t[o + 4 * CN] = fixed_nu[fixed[i], 1]
+            t[o + 5 * CN] = fixed_nu[fixed[i], 2]
+            t[o + 6 * CN] = 1.0
+        else:
+            t[o + 3 * CN] = newton[3, i]
+            t[o + 4 * CN] = newton[4, i]
+            t[o + 5 * CN] = newton[5, i]
+            t[o + 6 * CN] = 0.0
+        for c in range(3):
+            t[o + (7 + c) * CN] = nrm[i, c]
+            t[o + (10 + c) * CN] = pos[i, c]
+        nc += 1
+    return nw, nc
+
+
+@_njit_vec
+def _terms(t, nc, rot, org, slip_map, org0, mu, eps):
+    """The loaded nodes' terms of the sums (vectorised: no branches but selects): t the
+    table (``_table``) of ``_select``'s inputs, out rows (13 + r) 0-5 force and moment
+    (N, N mm), 6-11 w = dp A e (and its moment), 12-17
+    the penetration Jacobian j (the normal stiffness is sum w j^T), 18-50 the friction
+    stiffness's entries before diag(A, A) (``_contact``), when mu > 0. Each node's
+    arithmetic is the one of the scalar pass it replaces, operation for operation. Divides
+    by |grad g| (> 0 where a depth was found), by -(nu . n) (kept <= -0.2), by the slip's
+    size (>= eps > 0): the numpy error model changes nothing."""
+    R00, R01, R02 = rot[0, 0], rot[0, 1], rot[0, 2]
+    R10, R11, R12 = rot[1, 0], rot[1, 1], rot[1, 2]
+    R20, R21, R22 = rot[2, 0], rot[2, 1], rot[2, 2]
+    o0, o1, o2 = org[0], org[1], org[2]
+    S00, S01, S02 = slip_map[0, 0], slip_map[0, 1], slip_map[0, 2]
+    S10, S11, S12 = slip_map[1, 0], slip_map[1, 1], slip_map[1, 2]
+    S20, S21, S22 = slip_map[2, 0], slip_map[2, 1], slip_map[2, 2]
+    p0, p1, p2 = org0[0], org0[1], org0[2]
+    friction = mu > 0.0
+    CN = CHUNK_NODES
+    for ch in range(0, nc, CN):
+        base = (ch // CN) * CHUNK
+        for o in range(base, base + min(CN, nc - ch)):
+            d = t[o]
+            pa = t[o + 1 * CN]
+            qa = t[o + 2 * CN]
+            g0, g1, g2 = t[o + 3 * CN], t[o + 4 * CN], t[o + 5 * CN]
+            # the femoral surface's unit normal in T (R grad g / |grad g|), or the fixed one
+            gn = math.sqrt(g0 * g0 + g1 * g1 + g2 * g2)
+            h0 = g0 / gn
+            h1 = g1 / gn
+            h2 = g2 / gn
+            fix = t[o + 6 * CN] != 0.0
+            v0 = g0 if fix else R00 * h0 + R01 * h1 + R02 * h2
+            v1 = g1 if fix else R10 * h0 + R11 * h1 + R12 * h2
+            v2 = g2 if fix else R20 * h0 + R21 * h1 + R22 * h2
+            n0, n1, n2 = t[o + 7 * CN], t[o + 8 * CN], t[o + 9 * CN]
+            x0, x1, x2 = t[o + 10 * CN], t[o + 11 * CN], t[o + 12 * CN]
+            r0, r1, r2 = x0 - o0, x1 - o1, x2 - o2
+            # penetration Jacobian (6,): [nu, (c - o) x nu] / -(nu . n), c the contact point
+            c0, c1, c2 = x0 - d * n0 - o0, x1 - d * n1 - o1, x2 - d * n2 - o2
+            nun = v0 * n0 + v1 * n1 + v2 * n2
+            nun = nun if nun < -0.2 else -1.0
+            sc = -1.0 / nun
+            t[o + 25 * CN] = v0 * sc
+            t[o + 26 * CN] = v1 * sc
+            t[o + 27 * CN] = v2 * sc
+            t[o + 28 * CN] = (c1 * v2 - c2 * v1) * sc
+            t[o + 29 * CN] = (c2 * v0 - c0 * v2) * sc
+            t[o + 30 * CN] = (c0 * v1 - c1 * v0) * sc
+            e0, e1, e2 = n0, n1, n2
+            if friction:
+                # the previous-step lever r' = A r and the tangential slip x - (r' + o0)
+                q0 = r0 * S00 + r1 * S10 + r2 * S20
+                q1 = r0 * S01 + r1 * S11 + r2 * S21
+                q2 = r0 * S02 + r1 * S12 + r2 * S22
+                y0 = x0 - (q0 + p0)
+                y1 = x1 - (q1 + p1)
+                y2 = x2 - (q2 + p2)
+                yn = y0 * n0 + y1 * n1 + y2 * n2
+                y0 = y0 - yn * n0
+                y1 = y1 - yn * n1
+                y2 = y2 - yn * n2
+                size = math.sqrt(y0 * y0 + y1 * y1 + y2 * y2 + eps * eps)
+                u0, u1, u2 = y0 / size, y1 / size, y2 / size
+                e0 = e0 - mu * u0
+                e1 = e1 - mu * u1
+                e2 = e2 - mu * u2
+                c = -mu * pa / size
+                # rows of M = [D; [r]x D], D = I - n n^T - u u^T, ([r]x D)[a, b] = (r x D[:, b])_a
+                d00 = 1.0 - n0 * n0 - u0 * u0
+                d11 = 1.0 - n1 * n1 - u1 * u1
+                d22 = 1.0 - n2 * n2 - u2 * u2
+                d01 = -n0 * n1 - u0 * u1
+                d02 = -n0 * n2 - u0 * u2
+                d12 = -n1 * n2 - u1 * u2
+                m30, m31, m32 = r1 * d02 - r2 * d01, r1 * d12 - r2 * d11, r1 * d22 - r2 * d12
+                m40, m41, m42 = r2 * d00 - r0 * d02, r2 * d01 - r0 * d12, r2 * d02 - r0 * d22
+                m50, m51, m52 = r0 * d01 - r1 * d00, r0 * d11 - r1 * d01, r0 * d12 - r1 * d02
+                # row a of M [I, -[r']x] is [M_a, r' x M_a]; D's block is symmetric, so
+                # entries (1, 0), (2, 0), (2, 1) are (0, 1), (0, 2), (1, 2): not stored
+                t[o + 31 * CN] = c * d00
+                t[o + 32 * CN] = c * d01
+                t[o + 33 * CN] = c * d02
+                t[o + 34 * CN] = c * (q1 * d02 - q2 * d01)
+                t[o + 35 * CN] = c * (q2 * d00 - q0 * d02)
+                t[o + 36 * CN] = c * (q0 * d01 - q1 * d00)
+                t[o + 37 * CN] = c * d11
+                t[o + 38 * CN] = c * d12
+                t[o + 39 * CN] = c * (q1 * d12 - q2 * d11)
+                t[o + 40 * CN] = c * (q2 * d01 - q0 * d12)
+                t[o + 41 * CN] = c * (q0 * d11 - q1 * d01)
+                t[o + 42 * CN] = c * d22
+                t[o + 43 * CN] = c * (q1 * d22 - q2 * d12)
+                t[o + 44 * CN] = c * (q2 * d02 - q0 * d22)
+                t[o + 45 * CN] = c * (q0 * d12 - q1 * d02)
+                t[o + 46 * CN] = c * m30
+                t[o + 47 * CN] = c * m31
+                t[o + 48 * CN] = c * m32
+                t[o + 49 * CN] = c * (q1 * m32 - q2 * m31)
+                t[o + 50 * CN] = c * (q2 * m30 - q0 * m32)
+                t[o + 51 * CN] = c * (q0 * m31 - q1 * m30)
+                t[o + 52 * CN] = c * m40
+                t[o + 53 * CN] = c * m41
+                t[o + 54 * CN] = c * m42
+                t[o + 55 * CN] = c * (q1 * m42 - q2 * m41)
+                t[o + 56 * CN] = c * (q2 * m40 - q0 * m42)
+                t[o + 57 * CN] = c * (q0 * m41 - q1 * m40)
+                t[o + 58 * CN] = c * m50
+                t[o + 59 * CN] = c * m51
+                t[o + 60 * CN] = c * m52
+                t[o + 61 * CN] = c * (q1 * m52 - q2 * m51)
+                t[o + 62 * CN] = c * (q2 * m50 - q0 * m52)
+                t[o + 63 * CN] = c * (q0 * m51 - q1 * m50)
+            l0, l1, l2 = pa * e0, pa * e1, pa * e2
+            t[o + 13 * CN] = l0
+            t[o + 14 * CN] = l1
+            t[o + 15 * CN] = l2
+            t[o + 16 * CN] = r1 * l2 - r2 * l1
+            t[o + 17 * CN] = r2 * l0 - r0 * l2
+            t[o + 18 * CN] = r0 * l1 - r1 * l0
+            w0, w1, w2 = qa * e0, qa * e1, qa * e2
+            t[o + 19 * CN] = w0
+            t[o + 20 * CN] = w1
+            t[o + 21 * CN] = w2
+            t[o + 22 * CN] = r1 * w2 - r2 * w1
+            t[o + 23 * CN] = r2 * w0 - r0 * w2
+            t[o + 24 * CN] = r0 * w1 - r1 * w0
+
+
+@_njit
+def _sum_rows(t, nc, r, out, o):
+    """out[o + m] = the sum over nodes 0..nc-1 of the table's out row r + m, in node
+    order, m < 6 (six independent running sums: the adds overlap, each sum's order is the
+    node order)."""
+    a0 = a1 = a2 = a3 = a4 = a5 = 0.0
+    CN = CHUNK_NODES
+    for ch in range(0, nc, CN):
+        base = (ch // CN) * CHUNK + (13 + r) * CN
+        for i in range(base, base + min(CN, nc - ch)):
+            a0 += t[i]
+            a1 += t[i + CN]
+            a2 += t[i + 2 * CN]
+            a3 += t[i + 3 * CN]
+            a4 += t[i + 4 * CN]
+            a5 += t[i + 5 * CN]
+    out[o] = a0
+    out[o + 1] = a1
+    out[o + 2] = a2
+    out[o + 3] = a3
+    out[o + 4] = a4
+    out[o + 5] = a5
+
+
+@_njit
+def _sum_products(t, nc, a, out, o):
+    """out[o + b] = the sum over nodes, in node order, of w_a j_b (the table's out rows
+    6 + a and 12 + b), b < 6: row a of the normal stiffness."""
+    a0 = a1 = a2 = a3 = a4 = a5 = 0.0
+    CN = CHUNK_NODES
+    for ch in range(0, nc, CN):
+        base = (ch // CN) * CHUNK + 25 * CN
+        wa = (19 + a - 25) * CN
+        for i in range(base, base + min(CN, nc - ch)):
+            w = t[i + wa]
+            a0 += w * t[i]
+            a1 += w * t[i + CN]
+            a2 += w * t[i + 2 * CN]
+            a3 += w * t[i + 3 * CN]
+            a4 += w * t[i + 4 * CN]
+            a5 += w * t[i + 5 * CN]
+    out[o] = a0
+    out[o + 1] = a1
+    out[o + 2] = a2
+    out[o + 3] = a3
+    out[o + 4] = a4
+    out[o + 5] = a5
+
+
+@_njit
+def _contact(
+    newton, walled_n, pos, nrm, area, thick, rot, org, slip_map, org0, modulus, log_law,
+    mu, eps, fixed, fixed_d, fixed_nu, depth, pressure, dp_dd, walled, gen, kc, table,
+):  # fmt: skip
+    """The femoral normals, pressures and loads of every node.
+
+    newton : (6, k) the last Newton pass's out (``_newton_step``): row 0 the depths (mm),
+    rows 3-5 grad g at the last iteration's points (femoral frame); walled_n : (k,) their
+    edge-wall flags.
+    pos, nrm : (k, 3) tibial-frame node positions mm and unit
+    normals, area (k,) mm^2, thick (k,) mm; rot, org : the femur's pose; slip_map : R R0^T
+    and org0 : the previous step's origin (friction slip: the previous position of the
+    femoral point at x is (x - o) R R0^T + o0, row vectors); log_law : True for the log
+    law (continued linearly beyond 0.9 h), else linear. fixed : (k,) int, or (0,) for none:
+    where >= 0, the row of fixed_d (w,) and fixed_nu (w, 3) that replaces the node's depth
+    and unit femoral normal (the reference root search of the nodes under an edge wall).
+    table (``_table_size(k)``,): scratch.
+
+    Out (arrays returned by a numba function cost a microsecond each to box): depth (k,) mm
+    (-1 off the field), pressure (k,) MPa, dp/dd (k,) MPa/mm, walled (k,) int whose first
+    w entries (w returned) are the nodes whose cells touch an edge wall (their loads are
+    left out when ``fixed`` is empty), gen (6,) force and moment on the femur, kc (6, 6)
+    their derivative with respect to
+    a rigid motion of the femur (translation, rotation about the femoral origin), tibial
+    frame: the normal part with the penetration Jacobian, the moment-arm term [F]x, and the
+    friction part of ``simulator._friction_stiffness`` with the femur's turn A = R0 R^T
+    since the previous step, K = sum c [D; [r]x D] [I, -[r']x] diag(A, A), r' = A r.
+
+    Three passes (docs/speed.md, "One compiled call per evaluation"): ``_select`` (per
+    node, scalar), ``_terms`` (the loaded nodes' terms, vectorised four nodes an
+    instruction) and the sums, each in node order as in a single pass, so that every sum
+    has the same terms added in the same order: the results are those of one scalar pass.
+    """
+    nw, nc = _select(
+        newton, walled_n, pos, nrm, area, thick, modulus, log_law, fixed, fixed_d, fixed_nu,
+        depth, pressure, dp_dd, walled, table,
+    )  # fmt: skip
+    _terms(table, nc, rot, org, slip_map, org0, mu, eps)
+    _sum_rows(table, nc, 0, gen, 0)
+    kn = np.empty(36)
+    for a in range(6):
+        _sum_products(table, nc, a, kn, 6 * a)
+    for a in range(6):
+        for b in range(6):
+            kc[a, b] = kn[6 * a + b]
     # moment arm shortens as the femoral origin translates: d(M)/d(du) = [F]x
     f0, f1, f2 = gen[0], gen[1], gen[2]
     kc[3, 1] += -f2
@@ -420,6 +558,24 @@ def _contact(
     kc[5, 0] += -f1
     kc[5, 1] += f0
     if mu > 0.0:
+        # kf (the friction stiffness before diag(A, A)) from its 33 distinct sums
+        s = np.empty(33)  # s[j]: the sum of cout row 18 + j
+        for m in range(5):
+            _sum_rows(table, nc, 18 + 6 * m, s, 6 * m)
+        _sum_rows(table, nc, 45, s, 27)  # rows 45-50 (45-47 again: the same sums)
+        kf = np.empty((6, 6))
+        for b in range(6):
+            kf[0, b] = s[b]
+        kf[1, 0] = s[1]
+        for b in range(1, 6):
+            kf[1, b] = s[5 + b]
+        kf[2, 0] = s[2]
+        kf[2, 1] = s[7]
+        for b in range(2, 6):
+            kf[2, b] = s[9 + b]
+        for a in range(3, 6):
+            for b in range(6):
+                kf[a, b] = s[15 + 6 * (a - 3) + b]
         # kf diag(A, A), A[c, b] = slip_map[b, c]
         for a in range(6):
             for h in range(2):
@@ -462,6 +618,8 @@ def _evaluate(
     corners,
     walled_n,
     ptrs,
+    cin,
+    cout,
     depth,
     pressure,
     dp_dd,
@@ -473,7 +631,8 @@ def _evaluate(
     numpy's own arctan2 loop between them (``numpy_atan2``: at address atan2_fn, numpy's
     bits), and ``_contact``; the same operations as ``loads``' separate calls, without the
     returns to Python between them. Arguments: those of the pieces (``loads``); ptrs (7,)
-    int64 scratch of the arctan2 call. Returns ``_contact``'s count of walled nodes."""
+    int64 scratch of the arctan2 call, cin and cout ``_contact``'s. Returns ``_contact``'s
+    count of walled nodes."""
     _to_femoral(pos, nrm, rot, org, pose_T, s0, walled_n)
     numpy_atan2.arctan2_into(atan2_fn, atan2_data, s0[1], s0[2], s0[1], ptrs)
     _newton(pose_T, s0, s1, cell, base, corners, walled_n, flat, wall_cell, grid, nx, nt, lay)
@@ -484,8 +643,9 @@ def _evaluate(
     no_normal = np.empty((0, 3))
     args = (s0, walled_n, pos, nrm, area, thick, rot, org, slip_map, org0, modulus, log_law)
     return _contact(
-        *args, mu, eps, no_index, no_depth, no_normal, depth, pressure, dp_dd, walled, gen, kc
-    )
+        *args, mu, eps, no_index, no_depth, no_normal, depth, pressure, dp_dd, walled, gen, kc,
+        cin, cout,
+    )  # fmt: skip
 
 
 #: Nodes per leaf of the band search's spatial index (about: a leaf is a cube of side
@@ -1284,7 +1444,8 @@ def gap_lipschitz(field) -> float:
         sx = np.maximum(np.abs(r10 - r00), np.abs(r11 - r01)) / dx
         st = np.maximum(np.abs(r01 - r00), np.abs(r11 - r10)) / dt
         rmin = np.minimum(np.minimum(r00, r01), np.minimum(r10, r11))
-        lip = np.sqrt(1.0 + sx * sx + (st / np.where(rmin > 0.0, rmin, 0.0)) ** 2)
+        turn = np.where(rmin > 0.0, st / rmin, np.inf)
+        lip = np.sqrt(1.0 + sx * sx + turn * turn)
     lip = lip[np.isfinite(sx) & np.isfinite(st)]
     value = float(lip.max(initial=1.0)) * (1.0 + 1e-9)
     object.__setattr__(field, "_gap_lipschitz", value)
@@ -1523,7 +1684,8 @@ def _work(foundation, k: int) -> tuple:
     (a step's evaluations share the band): pose_T, the two Newton states (6, k), cell
     (3, k), corners (4, k), base (k,) int, walled flags (k,) bool, walled nodes (k,) int,
     the rows of the states that arctan2 takes and writes (y, z of state 0, of state 1) and
-    the (7,) int64 scratch of ``numpy_atan2.arctan2_into``.
+    the (7,) int64 scratch of ``numpy_atan2.arctan2_into``, and ``_contact``'s tables
+    (``_CIN_ROWS``, k) and (``_COUT_ROWS``, k).
 
     Rows of k values (structure of arrays), each block contiguous: the Newton loops run
     along contiguous rows, which LLVM vectorises.
@@ -1534,17 +1696,19 @@ def _work(foundation, k: int) -> tuple:
     room = getattr(foundation, "_kernel_work_room", None)
     if room is None or room[0] < k:
         n = max(int(k * BAND_ROOM), 16)
-        room = (n, np.empty(25 * n), np.empty(2 * n, dtype=np.int64), np.empty(n, dtype=np.bool_))
+        rows = 25 + _CIN_ROWS + _COUT_ROWS
+        room = (n, np.empty(rows * n), np.empty(2 * n, dtype=np.int64), np.empty(n, np.bool_))
         foundation._kernel_work_room = room
     _, flt, ints, flags = room
     blocks, start = [], 0
-    for rows in (6, 6, 6, 3, 4):
+    for rows in (6, 6, 6, 3, 4, _CIN_ROWS, _COUT_ROWS):
         blocks.append(flt[start : start + rows * k].reshape(rows, k))
         start += rows * k
-    pose_T, s0, s1, cell, corners = blocks
+    pose_T, s0, s1, cell, corners, cin, cout = blocks
     atan = (s0[1], s0[2], s1[1], s1[2])
     ptrs = np.zeros(7, dtype=np.int64)
     work = (pose_T, s0, s1, cell, corners, ints[:k], flags[:k], ints[k : 2 * k], atan, ptrs)
+    work += (cin, cout)
     foundation._kernel_work = (k, work)
     return work
 
@@ -1573,7 +1737,8 @@ def loads(foundation, rotation, origin, nodes, prev, mu: float, eps_mm: float):
     modulus, log_law = float(foundation.modulus), foundation.law == "log"
     k = len(nodes.positions)
     work = _work(foundation, k)
-    pose_T, s0, s1, cell, corners, base, walled_n, walled, (y0, z0, y1, z1), ptrs = work
+    pose_T, s0, s1, cell, corners, base, walled_n, walled, atan, ptrs, cin, cout = work
+    y0, z0, y1, z1 = atan
     slip_map = rot @ rot0.T  # numpy's product, the reference path's rounding
     buf = np.empty(3 * k + 42)
     d, pressure, dp = buf[:k], buf[k : 2 * k], buf[2 * k : 3 * k]
@@ -1584,8 +1749,8 @@ def loads(foundation, rotation, origin, nodes, prev, mu: float, eps_mm: float):
         nw = _evaluate(
             pos, nrm, nodes.areas, nodes.thickness, rot, org, slip_map, org0, modulus,
             log_law, float(mu), float(eps_mm), flat, wall_cell, grid, nx, nt, lay, *atan2,
-            pose_T, s0, s1, cell, base, corners, walled_n, ptrs, d, pressure, dp, walled,
-            gen, kc,
+            pose_T, s0, s1, cell, base, corners, walled_n, ptrs, cin, cout, d, pressure, dp,
+            walled, gen, kc,
         )  # fmt: skip
     else:
         field = (flat, wall_cell, grid, nx, nt, lay)
@@ -1598,7 +1763,8 @@ def loads(foundation, rotation, origin, nodes, prev, mu: float, eps_mm: float):
         _newton(pose_T, s1, s0, cell, base, corners, walled_n, *field)
         args = (s0, walled_n, pos, nrm, nodes.areas, nodes.thickness, rot, org, slip_map)
         args += (org0, modulus, log_law, float(mu), float(eps_mm))
-        nw = _contact(*args, _NO_INDEX, _NO_DEPTH, _NO_NORMAL, d, pressure, dp, walled, gen, kc)
+        out = (d, pressure, dp, walled, gen, kc, cin, cout)
+        nw = _contact(*args, _NO_INDEX, _NO_DEPTH, _NO_NORMAL, *out)
     if nw:
         # again with the reference root search's depths and normals at those nodes
         w = walled[:nw].copy()
@@ -1607,7 +1773,8 @@ def loads(foundation, rotation, origin, nodes, prev, mu: float, eps_mm: float):
         fixed[w] = np.arange(nw)
         args = (s0, walled_n, pos, nrm, nodes.areas, nodes.thickness, rot, org, slip_map)
         args += (org0, modulus, log_law, float(mu), float(eps_mm))
-        _contact(*args, fixed, dw, np.ascontiguousarray(nuw), d, pressure, dp, walled, gen, kc)
+        out = (d, pressure, dp, walled, gen, kc, cin, cout)
+        _contact(*args, fixed, dw, np.ascontiguousarray(nuw), *out)
     return pressure, dp, d, gen, kc
 
 

@@ -739,6 +739,7 @@ class CycleSolver:
 
     def _set_free(self, free) -> None:
         self.free = np.asarray(free, dtype=int)
+        self._free_i64 = self.free.astype(np.int64)
         # moment residuals are expressed as forces at a lever of MOMENT_LEVER_MM
         self._residual_scale = np.where(np.isin(self.free, ROTATIONAL), 1.0 / MOMENT_LEVER_MM, 1.0)
 
@@ -1093,18 +1094,40 @@ class CycleSolver:
     def _complete(self, q, index) -> bool:
         """True when every node in contact at q is among the candidates ``index``.
 
-        The candidates had a gap above ``margin`` at the pose they were chosen at. When the
-        pose has since moved the femur by less than a third of the margin anywhere over the
-        insert (translation plus rotation times the largest lever), no other node can have
-        closed its gap (surface slopes up to about 70 deg), so the full check is skipped.
+        The candidates had a gap above ``margin`` at the pose they were chosen at. A node's
+        gap falls from the margin to 0 only over a femoral-frame path of at least margin /
+        L, L the largest |grad g| of the field where g >= 0 (``contact_kernel.gap_lipschitz``:
+        2.8 on the demo's surface, 3.7 under its edge walls). While every node has moved
+        less than that since (``_shift``), the full check is skipped. (Until session 6 the
+        rule was 3 x ``_moved`` < margin: L <= 3, which the edge walls exceed, and ``_moved``
+        leaves out the femoral origin's offset from the lever; tests/test_band_complete.py.)
+        Not covered: a node whose gap was undefined (off the field and its walls) at the
+        candidates' pose; the walls keep the surface's edge 3 cells inside that region.
         """
-        if 3.0 * self._moved(q) < self.margin:
+        lipschitz = contact_kernel.gap_lipschitz(self.foundation.field)
+        if lipschitz * self._shift(q) < self.margin:
             return True
         rot, org = pose_transform(q, self.origin_T, self.setup.medial_sign)
         touching = self.foundation.candidates(rot, org, 0.0)
         member = np.zeros(len(self.foundation.positions), dtype=bool)
         member[index] = True
         return bool(member[touching].all())
+
+    def _shift(self, q) -> float:
+        """Upper bound (mm) of every insert node's femoral-frame displacement since the
+        candidates' pose q_c: p = R^T (x - o) moves by (R - R_c)^T (x - o_c) - R^T (o - o_c),
+        with ||R - R_c|| <= the sum of the three turns (R = Rz Ry Rx) and |x - o_c| <= lever
+        + |o_c - origin_T| (``_moved`` omits the second term: it only times re-searches)."""
+        q_c = self._candidates_pose
+        if q_c is None:
+            return np.inf
+        f, v, i, x, y, z = q.tolist()
+        fc, vc, ic, xc, yc, zc = q_c
+        dx, dy, dz = x - xc, y - yc, z - zc
+        turn = (abs(f - fc) + abs(v - vc)) + abs(i - ic)
+        lever = self._lever_mm + math.sqrt(xc * xc + yc * yc + zc * zc)
+        shift = math.sqrt(dx * dx + dy * dy + dz * dz) + lever * turn
+        return shift * (1.0 + 1e-12) + 1e-12
 
     def _moved(self, q) -> float:
         """Bound on how far the femur moved anywhere over the insert since the candidates."""
@@ -1362,26 +1385,61 @@ class CycleSolver:
         r_step, q1, q_from1, x, n, pa = ref
         if conv is None or len(pa) == 0 or conv[2] is not inputs or conv[3] != r_step:
             return guess
-        if not np.array_equal(conv[0], q1):
+        # (a == b).all(): np.array_equal's answer for these (6,) poses, without its checks
+        if not (conv[0] == q1).all():
             return guess
         if r_step == step - 1:
-            if not np.array_equal(q1, q_from):
+            if not (q1 == q_from).all():
                 return guess
         elif r_step != step:
             return guess
         free = self.free
         ms = self.setup.medial_sign
-        contact = (x, n, pa)
-        b = _motion_basis(q1, ms)
         eps0 = FRICTION_SLIP_REGULARISATION_MM * _step_pct(inputs, r_step)
         eps = FRICTION_SLIP_REGULARISATION_MM * _step_pct(inputs, step)
-        old, k_old = self._friction(q1, pose_transform(q_from1, self.origin_T, ms), contact, eps0)
-        prev = pose_transform(q_from, self.origin_T, ms)
-        k_n = conv[1] - b.T @ k_old @ b
         # the new step's friction follows its axial load where that changed a lot
         ratio = max(float(inputs.axial_force_N[step]), 1.0)
         ratio /= max(float(inputs.axial_force_N[r_step]), 1.0)
         pa_new = pa * ratio if abs(ratio - 1.0) > FRICTION_START_LOAD_CHANGE else pa
+        load = max(float(inputs.axial_force_N[step]), 1.0)
+        if contact_kernel.enabled():
+            # the whole model compiled: its set-up (the last solve's friction, B^T K B,
+            # the start residual) and its Newton loop, one call (issue 15, session 6:
+            # the set-up's numpy calls cost about as much as the compiled loop)
+            if r_step != step:
+                dg = self._applied(q1, inputs, step)[0] - self._applied(q1, inputs, r_step)[0]
+            else:
+                dg = np.zeros(6)
+            out = np.empty(6)
+            ok = friction_kernel.start_step(
+                out,
+                guess,
+                q1,
+                q_from1,
+                np.asarray(q_from, float),
+                conv[1],
+                self._free_i64,
+                x,
+                n,
+                pa,
+                pa_new,
+                self.origin_T,
+                float(ms),
+                float(self.setup.friction),
+                eps0,
+                eps,
+                dg,
+                STEP_LIMIT[free],
+                self._residual_scale,
+                FRICTION_START_TOLERANCE * load,
+                FRICTION_START_ITERATIONS,
+            )
+            return out if ok else guess
+        contact = (x, n, pa)
+        b = _motion_basis(q1, ms)
+        old, k_old = self._friction(q1, pose_transform(q_from1, self.origin_T, ms), contact, eps0)
+        prev = pose_transform(q_from, self.origin_T, ms)
+        k_n = conv[1] - b.T @ k_old @ b
         contact_new = (x, n, pa_new)
         q = guess.copy()
         d = q - q1
@@ -1391,7 +1449,6 @@ class CycleSolver:
             g0 += self._applied(q1, inputs, step)[0] - self._applied(q1, inputs, r_step)[0]
         k_ff = k_n[np.ix_(free, free)]
         g0_f, q1_f, b_f = g0[free], q1[free], b[:, free]
-        load = max(float(inputs.axial_force_N[step]), 1.0)
         limit = STEP_LIMIT[free]
 
         def model(qf):
@@ -1401,35 +1458,6 @@ class CycleSolver:
             return g0_f + k_ff @ (qf - q1_f) + b_f.T @ gen, k_ff + b_f.T @ kf @ b_f
 
         qf = guess[free].copy()
-        if contact_kernel.enabled():
-            # the same loop compiled (numpy's per-call cost was most of its time)
-            ok = friction_kernel.start(
-                qf,
-                q,
-                np.asarray(free, np.int64),
-                x,
-                n,
-                pa_new,
-                self.origin_T,
-                float(ms),
-                prev[0],
-                prev[1],
-                float(self.setup.friction),
-                eps,
-                b_f,
-                k_ff,
-                g0_f,
-                q1_f,
-                limit,
-                self._residual_scale,
-                FRICTION_START_TOLERANCE * load,
-                FRICTION_START_ITERATIONS,
-            )
-            if not ok:
-                return guess
-            out = guess.copy()
-            out[free] = qf
-            return out
         g, h = model(qf)
         f = self._norm_free(g)
         for _ in range(FRICTION_START_ITERATIONS):
