@@ -155,11 +155,15 @@ class TriMesh:
         m = self.n_faces
         if m == 0:
             return 0, np.zeros(0, dtype=np.int64)
-        e = np.sort(self.faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1)
+        e = self.faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
         fid = np.repeat(np.arange(m), 3)
-        order = np.lexsort((e[:, 1], e[:, 0]))
-        e, fid = e[order], fid[order]
-        same = np.all(e[1:] == e[:-1], axis=1)
+        # undirected edge as one int64 key: a stable argsort of it is the order of
+        # np.lexsort((high, low)) (same pairs a, b below, at a 1-D sort's cost)
+        n = np.int64(max(self.n_vertices, 1))
+        key = np.minimum(e[:, 0], e[:, 1]) * n + np.maximum(e[:, 0], e[:, 1])
+        order = np.argsort(key, kind="stable")
+        key, fid = key[order], fid[order]
+        same = key[1:] == key[:-1]
         a, b = fid[:-1][same], fid[1:][same]
         graph = coo_matrix((np.ones(len(a)), (a, b)), shape=(m, m))
         n, labels = connected_components(graph, directed=False)

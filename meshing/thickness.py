@@ -9,7 +9,8 @@ hit distance is then recomputed in double precision against that triangle's plan
 from __future__ import annotations
 
 import weakref
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 
@@ -170,8 +171,16 @@ class Layer:
     to_tray_mm: np.ndarray
     first_exit_mm: np.ndarray
     reentries: np.ndarray
-    thin: np.ndarray
     fold: np.ndarray
+    #: (k, 3) the probed nodes, mm (for ``thin``)
+    points_mm: np.ndarray = field(repr=False, default=None)
+
+    @cached_property
+    def thin(self) -> np.ndarray:
+        """(k,) bool, :func:`thin_flags` of ``to_tray_mm`` (computed when read: the build
+        does not read it, its warning calls thin_flags itself; a kd-tree query of 24
+        neighbours, 0.03 s on the demo)."""
+        return thin_flags(self.points_mm, self.to_tray_mm)
 
 
 def _crossings(mesh: TriMesh, origins: np.ndarray, d: np.ndarray):
@@ -262,6 +271,5 @@ def layer_thickness(mesh: TriMesh, nodes, *, up=(0.0, 0.0, 1.0)) -> Layer:
         first[got] = lo[ok] + eps
         reent[got] = cnt[ok]
         todo = todo[~ok]
-    thin = thin_flags(x, last)
     fold = (reent > 0) & (first < FOLD_LAYER_MM)
-    return Layer(to_tray_mm=last, first_exit_mm=first, reentries=reent, thin=thin, fold=fold)
+    return Layer(to_tray_mm=last, first_exit_mm=first, reentries=reent, fold=fold, points_mm=x)
