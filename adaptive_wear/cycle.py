@@ -227,6 +227,42 @@ def field_spacing_mm(femoral_mesh: TriMesh, insert_mesh: TriMesh) -> float:
     return float(np.clip(min(edges) / 4.0, 0.1, 0.5))
 
 
+#: Femoral fields this process cast, by the femur's content and the grid (FIELD_CACHE_SIZE
+#: most recent): geometries that differ in the insert only (a sweep of insert parameters,
+#: library cases on one femur design) regenerate the same femur, and its field is the same
+#: ray cast (0.15-0.2 s of each CycleModel on the demo).
+FIELD_CACHE_SIZE = 4
+_FIELDS: dict = {}
+
+
+def femoral_field(
+    mesh: TriMesh, *, spacing_mm: float, theta_range_deg: tuple[float, float]
+) -> FemoralField:
+    """``FemoralField.from_mesh(mesh, ...)``, reused when this process already cast it on a
+    femur with the same vertices and faces (bytes, dtypes and shapes) and the same grid.
+
+    The field is a pure function of those inputs, so a hit is the same field bit for bit;
+    the object is shared (as ``sweep.shared_parts`` shares it between the cases of a
+    geometry), which the field's users treat as read-only.
+    """
+    import hashlib
+
+    v = np.ascontiguousarray(mesh.vertices)
+    f = np.ascontiguousarray(mesh.faces)
+    h = hashlib.blake2b(digest_size=20)
+    for a in (v, f):
+        h.update(f"{a.dtype.str}{a.shape}".encode())
+        h.update(memoryview(a).cast("B"))
+    key = (h.hexdigest(), float(spacing_mm), tuple(float(t) for t in theta_range_deg))
+    hit = _FIELDS.pop(key, None)
+    if hit is None:
+        hit = FemoralField.from_mesh(mesh, spacing_mm=spacing_mm, theta_range_deg=theta_range_deg)
+    _FIELDS[key] = hit  # most recent last
+    while len(_FIELDS) > FIELD_CACHE_SIZE:
+        _FIELDS.pop(next(iter(_FIELDS)))
+    return hit
+
+
 def _rates(depths: dict, node_areas_mm2: np.ndarray, *, density_mg_per_mm3: float) -> dict:
     """``wear_laws.rates_from_depths`` over the nodes where some law wears.
 
@@ -273,7 +309,7 @@ class CycleModel:
             flex = self.inputs.flexion_deg
             lo = max(float(flex.min()) - FIELD_THETA_MARGIN_DEG, -150.0)
             hi = min(float(flex.max()) + FIELD_THETA_MARGIN_DEG, 210.0)
-            field = FemoralField.from_mesh(
+            field = femoral_field(
                 geometry.femoral.mesh,
                 spacing_mm=field_spacing_mm(geometry.femoral.mesh, geometry.insert.mesh),
                 theta_range_deg=(lo, hi),

@@ -21,6 +21,7 @@ of +z; the rim loop is excluded because its vertex normals are polluted by the s
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
@@ -251,8 +252,22 @@ def _footprint_points(ml: float, ap: float, h: float) -> tuple[np.ndarray, np.nd
     return boundary, interior
 
 
+@functools.lru_cache(maxsize=8)
 def _footprint_triangulation(ml: float, ap: float, h: float):
-    """2D points (interior first, then the ccw boundary loop), ccw triangles, loop ids."""
+    """2D points (interior first, then the ccw boundary loop), ccw triangles, loop ids.
+
+    A pure function of the footprint's size and edge length, kept for the 8 latest (a
+    sweep of dish or thickness parameters, or library cases of one insert size, rebuild the
+    same footprint: 0.1 s of a 0.35 s demo build, most of it Qhull's Delaunay); the arrays
+    are returned read-only, so no caller can change the cached ones.
+    """
+    out = _footprint_triangulation_uncached(float(ml), float(ap), float(h))
+    for a in out[:3]:
+        a.setflags(write=False)
+    return out
+
+
+def _footprint_triangulation_uncached(ml: float, ap: float, h: float):
     boundary, interior = _footprint_points(ml, ap, h)
     pts = np.vstack([interior, boundary])
     tri = Delaunay(pts).simplices.astype(np.int64)
