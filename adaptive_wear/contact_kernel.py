@@ -304,6 +304,7 @@ def _select(
         dp_dd[i] = dp
         if not pr > 0.0:
             continue
+        o = (nc // CN) * CHUNK + nc % CN  # node nc's column of the table
         t[o] = d
         t[o + 1 * CN] = pr * area[i]
         t[o + 2 * CN] = dp * area[i]
@@ -325,7 +326,7 @@ def _select(
 
 
 @_njit_vec
-def _terms(t, nc, rot, org, slip_map, org0, mu, eps):
+def _terms(table, nc, rot, org, slip_map, org0, mu, eps):
     """The loaded nodes' terms of the sums (vectorised: no branches but selects): t the
     table (``_table``) of ``_select``'s inputs, out rows (13 + r) 0-5 force and moment
     (N, N mm), 6-11 w = dp A e (and its moment), 12-17
@@ -345,8 +346,10 @@ def _terms(t, nc, rot, org, slip_map, org0, mu, eps):
     friction = mu > 0.0
     CN = CHUNK_NODES
     for ch in range(0, nc, CN):
-        base = (ch // CN) * CHUNK
-        for o in range(base, base + min(CN, nc - ch)):
+        # the chunk as a view: indices from 0 that LLVM sees are never negative (numba's
+        # wraparound of negative indices would make the addresses unanalysable)
+        t = table[(ch // CN) * CHUNK : (ch // CN + 1) * CHUNK]
+        for o in range(min(CN, nc - ch)):
             d = t[o]
             pa = t[o + 1 * CN]
             qa = t[o + 2 * CN]
@@ -455,7 +458,7 @@ def _terms(t, nc, rot, org, slip_map, org0, mu, eps):
 
 
 @_njit
-def _sum_rows(t, nc, r, out, o):
+def _sum_rows(table, nc, r, out, o):
     """out[o + m] = the sum over nodes 0..nc-1 of the table's out row r + m, in node
     order, m < 6 (six independent running sums: the adds overlap, each sum's order is the
     node order)."""
@@ -463,7 +466,8 @@ def _sum_rows(t, nc, r, out, o):
     CN = CHUNK_NODES
     for ch in range(0, nc, CN):
         base = (ch // CN) * CHUNK + (13 + r) * CN
-        for i in range(base, base + min(CN, nc - ch)):
+        t = table[base : base + 6 * CN]
+        for i in range(min(CN, nc - ch)):
             a0 += t[i]
             a1 += t[i + CN]
             a2 += t[i + 2 * CN]
@@ -479,16 +483,17 @@ def _sum_rows(t, nc, r, out, o):
 
 
 @_njit
-def _sum_products(t, nc, a, out, o):
+def _sum_products(table, nc, a, out, o):
     """out[o + b] = the sum over nodes, in node order, of w_a j_b (the table's out rows
     6 + a and 12 + b), b < 6: row a of the normal stiffness."""
     a0 = a1 = a2 = a3 = a4 = a5 = 0.0
     CN = CHUNK_NODES
     for ch in range(0, nc, CN):
         base = (ch // CN) * CHUNK + 25 * CN
-        wa = (19 + a - 25) * CN
-        for i in range(base, base + min(CN, nc - ch)):
-            w = t[i + wa]
+        t = table[base : base + 6 * CN]
+        w_a = table[base + (a - 6) * CN : base + (a - 5) * CN]
+        for i in range(min(CN, nc - ch)):
+            w = w_a[i]
             a0 += w * t[i]
             a1 += w * t[i + CN]
             a2 += w * t[i + 2 * CN]
@@ -559,7 +564,7 @@ def _contact(
     kc[5, 1] += f0
     if mu > 0.0:
         # kf (the friction stiffness before diag(A, A)) from its 33 distinct sums
-        s = np.empty(33)  # s[j]: the sum of cout row 18 + j
+        s = np.empty(33)  # s[j]: the sum of the terms' row 18 + j
         for m in range(5):
             _sum_rows(table, nc, 18 + 6 * m, s, 6 * m)
         _sum_rows(table, nc, 45, s, 27)  # rows 45-50 (45-47 again: the same sums)
@@ -618,8 +623,7 @@ def _evaluate(
     corners,
     walled_n,
     ptrs,
-    cin,
-    cout,
+    table,
     depth,
     pressure,
     dp_dd,
@@ -631,7 +635,7 @@ def _evaluate(
     numpy's own arctan2 loop between them (``numpy_atan2``: at address atan2_fn, numpy's
     bits), and ``_contact``; the same operations as ``loads``' separate calls, without the
     returns to Python between them. Arguments: those of the pieces (``loads``); ptrs (7,)
-    int64 scratch of the arctan2 call, cin and cout ``_contact``'s. Returns ``_contact``'s
+    int64 scratch of the arctan2 call, table ``_contact``'s. Returns ``_contact``'s
     count of walled nodes."""
     _to_femoral(pos, nrm, rot, org, pose_T, s0, walled_n)
     numpy_atan2.arctan2_into(atan2_fn, atan2_data, s0[1], s0[2], s0[1], ptrs)
@@ -644,7 +648,7 @@ def _evaluate(
     args = (s0, walled_n, pos, nrm, area, thick, rot, org, slip_map, org0, modulus, log_law)
     return _contact(
         *args, mu, eps, no_index, no_depth, no_normal, depth, pressure, dp_dd, walled, gen, kc,
-        cin, cout,
+        table,
     )  # fmt: skip
 
 
@@ -1685,7 +1689,7 @@ def _work(foundation, k: int) -> tuple:
     (3, k), corners (4, k), base (k,) int, walled flags (k,) bool, walled nodes (k,) int,
     the rows of the states that arctan2 takes and writes (y, z of state 0, of state 1) and
     the (7,) int64 scratch of ``numpy_atan2.arctan2_into``, and ``_contact``'s tables
-    (``_CIN_ROWS``, k) and (``_COUT_ROWS``, k).
+    (``_table_size``).
 
     Rows of k values (structure of arrays), each block contiguous: the Newton loops run
     along contiguous rows, which LLVM vectorises.
@@ -1696,19 +1700,19 @@ def _work(foundation, k: int) -> tuple:
     room = getattr(foundation, "_kernel_work_room", None)
     if room is None or room[0] < k:
         n = max(int(k * BAND_ROOM), 16)
-        rows = 25 + _CIN_ROWS + _COUT_ROWS
-        room = (n, np.empty(rows * n), np.empty(2 * n, dtype=np.int64), np.empty(n, np.bool_))
+        room = (n, np.empty(25 * n), np.empty(2 * n, dtype=np.int64), np.empty(n, np.bool_))
+        room += (np.empty(_table_size(n)),)
         foundation._kernel_work_room = room
-    _, flt, ints, flags = room
+    _, flt, ints, flags, _ = room
     blocks, start = [], 0
-    for rows in (6, 6, 6, 3, 4, _CIN_ROWS, _COUT_ROWS):
+    for rows in (6, 6, 6, 3, 4):
         blocks.append(flt[start : start + rows * k].reshape(rows, k))
         start += rows * k
-    pose_T, s0, s1, cell, corners, cin, cout = blocks
+    pose_T, s0, s1, cell, corners = blocks
     atan = (s0[1], s0[2], s1[1], s1[2])
     ptrs = np.zeros(7, dtype=np.int64)
     work = (pose_T, s0, s1, cell, corners, ints[:k], flags[:k], ints[k : 2 * k], atan, ptrs)
-    work += (cin, cout)
+    work += (room[4],)
     foundation._kernel_work = (k, work)
     return work
 
@@ -1737,7 +1741,7 @@ def loads(foundation, rotation, origin, nodes, prev, mu: float, eps_mm: float):
     modulus, log_law = float(foundation.modulus), foundation.law == "log"
     k = len(nodes.positions)
     work = _work(foundation, k)
-    pose_T, s0, s1, cell, corners, base, walled_n, walled, atan, ptrs, cin, cout = work
+    pose_T, s0, s1, cell, corners, base, walled_n, walled, atan, ptrs, table = work
     y0, z0, y1, z1 = atan
     slip_map = rot @ rot0.T  # numpy's product, the reference path's rounding
     buf = np.empty(3 * k + 42)
@@ -1749,7 +1753,7 @@ def loads(foundation, rotation, origin, nodes, prev, mu: float, eps_mm: float):
         nw = _evaluate(
             pos, nrm, nodes.areas, nodes.thickness, rot, org, slip_map, org0, modulus,
             log_law, float(mu), float(eps_mm), flat, wall_cell, grid, nx, nt, lay, *atan2,
-            pose_T, s0, s1, cell, base, corners, walled_n, ptrs, cin, cout, d, pressure, dp,
+            pose_T, s0, s1, cell, base, corners, walled_n, ptrs, table, d, pressure, dp,
             walled, gen, kc,
         )  # fmt: skip
     else:
@@ -1763,7 +1767,7 @@ def loads(foundation, rotation, origin, nodes, prev, mu: float, eps_mm: float):
         _newton(pose_T, s1, s0, cell, base, corners, walled_n, *field)
         args = (s0, walled_n, pos, nrm, nodes.areas, nodes.thickness, rot, org, slip_map)
         args += (org0, modulus, log_law, float(mu), float(eps_mm))
-        out = (d, pressure, dp, walled, gen, kc, cin, cout)
+        out = (d, pressure, dp, walled, gen, kc, table)
         nw = _contact(*args, _NO_INDEX, _NO_DEPTH, _NO_NORMAL, *out)
     if nw:
         # again with the reference root search's depths and normals at those nodes
@@ -1773,7 +1777,7 @@ def loads(foundation, rotation, origin, nodes, prev, mu: float, eps_mm: float):
         fixed[w] = np.arange(nw)
         args = (s0, walled_n, pos, nrm, nodes.areas, nodes.thickness, rot, org, slip_map)
         args += (org0, modulus, log_law, float(mu), float(eps_mm))
-        out = (d, pressure, dp, walled, gen, kc, cin, cout)
+        out = (d, pressure, dp, walled, gen, kc, table)
         _contact(*args, fixed, dw, np.ascontiguousarray(nuw), *out)
     return pressure, dp, d, gen, kc
 

@@ -1,0 +1,85 @@
+"""``contact_kernel._contact`` in three passes (per node, the loaded nodes' terms
+vectorised over a chunked table, the sums in node order) equals the same code run as plain
+Python, bit for bit.
+
+Python's float arithmetic is IEEE double arithmetic with one rounding per operation (and
+``math.sqrt`` correctly rounded), so the interpreted functions (``py_func``) are an
+independent check of the compiled ones: that LLVM's vectorised loops (four nodes an
+instruction, chunks of CHUNK_NODES with remainders) neither contract a multiply and add
+into an FMA nor reorder a sum, and that the table's chunk layout puts every node's terms
+where the sums read them. On the demo and on a jittered insert, at poses in the dish and
+under the edge walls (the fixed-depth second pass), with and without friction, with more
+loaded nodes than one chunk and a partial last chunk.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from conftest import DEMO, coarse_case
+
+from adaptive_wear import contact_kernel
+from adaptive_wear.cycle import CycleModel
+from adaptive_wear.foundation import Foundation
+from adaptive_wear.geometry import build_geometry
+from adaptive_wear.simulator import CycleSolver, pose_transform
+
+pytestmark = pytest.mark.skipif(not contact_kernel.AVAILABLE, reason="numba not installed")
+
+_PIECES = ("_select", "_terms", "_sum_rows", "_sum_products", "_contact")
+
+
+@pytest.fixture(scope="module")
+def solvers():
+    case = coarse_case(DEMO)
+    geometry = build_geometry(case)
+    model = CycleModel(case, geometry)
+    fd = model.foundation(geometry.insert.mesh, geometry.articular_nodes, geometry.thickness_mm)
+    rng = np.random.default_rng(17)
+    spacing = float(np.sqrt(np.median(fd.areas)))
+    nrm = fd.normals + rng.uniform(-0.09, 0.09, fd.normals.shape)
+    nrm /= np.linalg.norm(nrm, axis=1)[:, None]
+    moved = Foundation(
+        positions=fd.positions + rng.uniform(-0.3, 0.3, fd.positions.shape) * spacing,
+        normals=nrm,
+        areas=fd.areas * rng.uniform(0.5, 1.5, len(fd.areas)),
+        thickness=fd.thickness,
+        modulus_MPa=fd.modulus,
+        law=fd.law,
+        field=fd.field,
+    )
+    return [CycleSolver(f, origin_T=model.origin_T, setup=model.setup) for f in (fd, moved)]
+
+
+@pytest.mark.parametrize("which", [0, 1], ids=["demo", "jittered"])
+def test_compiled_equals_interpreted(solvers, which, monkeypatch):
+    solver = solvers[which]
+    rng = np.random.default_rng(8)
+    loaded, walled = [], 0
+    for flex_deg, ml in ((5.0, 0.3), (30.0, 7.5), (55.0, -8.0), (70.0, 8.5)):
+        q = np.array([np.radians(flex_deg), 0.01, 0.03, ml, rng.uniform(-1.5, 1.5), 0.0])
+        with contact_kernel.reference_path():
+            q = solver._approach(q)
+        for push in (0.2, 1.0):
+            qq = q.copy()
+            qq[5] -= push
+            rot, org = pose_transform(qq, solver.origin_T, solver.setup.medial_sign)
+            q_prev = qq + np.array([-0.03, 0.001, 0.01, 0.05, 0.3, -0.01])
+            prev = pose_transform(q_prev, solver.origin_T, solver.setup.medial_sign)
+            nodes = solver.foundation.nodes(contact_kernel.band(solver.foundation, rot, org, 1.0))
+            for mu in (0.0, 0.04):
+                args = (solver.foundation, rot, org, nodes, prev, mu, 1e-3)
+                compiled = [a.copy() for a in contact_kernel.loads(*args)]
+                with monkeypatch.context() as mp:
+                    mp.setattr(contact_kernel, "USE_NUMPY_LOOP", False)
+                    for name in _PIECES:
+                        mp.setattr(contact_kernel, name, getattr(contact_kernel, name).py_func)
+                    interpreted = contact_kernel.loads(*args)
+                for a, b in zip(compiled, interpreted, strict=True):
+                    assert np.array_equal(a, b)
+                loaded.append(int((compiled[0] > 0).sum()))
+                work = contact_kernel._work(solver.foundation, len(nodes.positions))
+                walled += int(work[6].any())
+    n = contact_kernel.CHUNK_NODES
+    assert max(loaded) > n and any(c > n and c % n for c in loaded)  # several chunks
+    assert walled > 0  # the fixed-depth pass ran
