@@ -19,7 +19,7 @@ import math
 import numpy as np
 
 from adaptive_wear.contact_kernel import _njit, _pose, _project
-from adaptive_wear.solver_kernel import SOLVED, _free_solve
+from adaptive_wear.solver_kernel import SOLVED, _applied, _free_solve
 
 
 @_njit
@@ -328,6 +328,10 @@ def start_step(
     eps0,
     eps,
     dg,
+    dg_mode,
+    par,
+    loads_now,
+    loads_before,
     limit,
     scale,
     tol,
@@ -338,13 +342,22 @@ def start_step(
     stiffness k1 (6, 6), its contact x, n (m, 3), pa (m,) N) for a step slipping from
     q_from (6,), pressures pa_new (m,) N (pa, or pa scaled by the load ratio), friction
     regularisations eps0 (the last solve's) and eps mm, the applied loads' change dg (6,)
-    between the two steps at q1 (zeros for the same step), then :func:`start` from
+    between the two steps at q1 (zeros for the same step; with ``dg_mode`` 1 it is formed
+    here, ``solver_kernel._applied`` at q1 of the loads_now minus of the loads_before
+    (3,), par its parameters: the setups without ligaments), then :func:`start` from
     ``guess`` (6,). out (6,): guess with its free coordinates refined. Returns False when
     a Newton step was not finite (out is then undefined).
 
     The products the numpy form takes from BLAS (B^T K B, K d) are sequential sums here,
     so the start differs from it in the last bits (the equilibrium solved from it is the
     same to the solver's tolerance)."""
+    if dg_mode == 1:
+        ag, ak = np.empty(6), np.empty((6, 6))
+        _applied(q1, par, loads_now[0], loads_now[1], loads_now[2], ag, ak)
+        ga = ag.copy()
+        _applied(q1, par, loads_before[0], loads_before[1], loads_before[2], ag, ak)
+        for i in range(6):
+            dg[i] = ga[i] - ag[i]
     rot1, org1, b = np.empty((3, 3)), np.empty(3), np.empty((6, 6))
     _pose(q1, origin, ms, rot1, org1, b)
     rot01, org01, scratch = np.empty((3, 3)), np.empty(3), np.empty((6, 6))

@@ -717,6 +717,7 @@ class CycleSolver:
         self._stuck_cache = None  # (beta, inputs, stuck inputs): see _stuck_inputs
         self._applied_cache = None  # (setup, tray offset, slip torque, parameters)
         self._step_cache = None  # (inputs, step, slipping, _step_constants)
+        self._loads_cache = {}  # (id(inputs), slipping) -> (inputs, (n, 3) table): _loads_row
         self._applied_scratch = (np.empty(6), np.empty((6, 6)))  # of _evaluate
         self.free = self._slip_free if setup.bearing == "rotating" else self._stick_free
         self.margin = candidate_margin_mm
@@ -829,6 +830,19 @@ class CycleSolver:
         ap = float(inputs.ap_force_N[step])
         ie = float(inputs.ie_torque_Nm[step]) if self._slip_torque is None else 0.0
         return w, ap, ie
+
+    def _loads_row(self, inputs: StepInputs, step: int) -> np.ndarray:
+        """(3,) :meth:`_step_loads` as an array (rows of a table kept per inputs object and
+        platform state: the compiled start and tangent take them every step)."""
+        key = (id(inputs), self._slip_torque is not None)
+        c = self._loads_cache.get(key)
+        if c is None or c[0] is not inputs:
+            if len(self._loads_cache) > 8:
+                self._loads_cache.clear()  # sub-step inputs of recoveries: new each time
+            table = np.array([self._step_loads(inputs, j) for j in range(inputs.n_steps)])
+            # (a rotating platform alternates between two inputs objects, stuck and not)
+            c = self._loads_cache[key] = (inputs, table.reshape(-1, 3))
+        return c[1][step]
 
     def _step_constants(self, inputs: StepInputs, step: int) -> tuple[float, ...]:
         """(friction regularisation mm, *:meth:`_step_loads`) of the step, kept for the
@@ -962,6 +976,10 @@ class CycleSolver:
         free = self.free
         # per-step constants of the Newton loop (free set and its step limits)
         limit_free = STEP_LIMIT[free]
+        # the Newton iteration's small arithmetic compiled (solver_kernel); the numpy lines
+        # remain the reference path and the path with COMPILED_SOLVE off
+        compiled = contact_kernel.enabled() and solver_kernel.COMPILED_SOLVE
+        free_i64, scale = self._free_i64, self._residual_scale
         best, since_best = np.inf, 0
         load = max(float(inputs.axial_force_N[step]), 1.0)
         q = q0.copy()
@@ -987,49 +1005,81 @@ class CycleSolver:
                 res, kmat, st, force, moment = self._evaluate(q, prev, nodes, inputs, step)
                 merit = self._scaled(res, load)
                 continue
-            if not (st.pressure > 0).any():
-                q = self._approach(q)
-                nodes = self._candidates(q)
-                res, kmat, st, force, moment = self._evaluate(q, prev, nodes, inputs, step)
-                merit = self._scaled(res, load)
-                continue
-            dq_free = self._direction(kmat, res)
-            if not np.isfinite(dq_free).all():
-                # a node whose femoral normal is undefined (the field's edge, e.g. the
-                # trochlear bridge resting on a PS spine) poisons the analytic stiffness
-                # with NaN; its residual is still finite, so difference it instead
-                h = self._difference_stiffness(q, prev, nodes, inputs, step)
-                dq_free = _newton_direction(h, res[free])
-                if not np.all(np.isfinite(dq_free)):
-                    break
-            ratio = float((np.abs(dq_free) / (limit_free * radius)).max())
-            if ratio > 1.0:
-                dq_free /= ratio
+            if compiled:
+                # the direction, its limit, the norm and the first trial pose in one
+                # compiled call (about ten numpy calls a Newton iteration before)
+                if not solver_kernel._any_positive(st.pressure):
+                    q = self._approach(q)
+                    nodes = self._candidates(q)
+                    res, kmat, st, force, moment = self._evaluate(q, prev, nodes, inputs, step)
+                    merit = self._scaled(res, load)
+                    continue
+                dq_free, q_try = np.empty(len(free)), np.empty(6)
+                status, n_res, size = solver_kernel._newton_trial(
+                    kmat, res, q, free_i64, limit_free, radius, scale, dq_free, q_try
+                )
+                if status != solver_kernel.SOLVED:
+                    dq_free = self._fallback_direction(
+                        kmat, res, status, q, prev, nodes, inputs, step
+                    )
+                    if dq_free is None:
+                        break
+                    status, n_res, size = solver_kernel._trial_from(
+                        res, q, free_i64, limit_free, radius, scale, dq_free, q_try
+                    )
+            else:
+                if not (st.pressure > 0).any():
+                    q = self._approach(q)
+                    nodes = self._candidates(q)
+                    res, kmat, st, force, moment = self._evaluate(q, prev, nodes, inputs, step)
+                    merit = self._scaled(res, load)
+                    continue
+                dq_free = self._direction(kmat, res)
+                if not np.isfinite(dq_free).all():
+                    # a node whose femoral normal is undefined (the field's edge, e.g. the
+                    # trochlear bridge resting on a PS spine) poisons the analytic stiffness
+                    # with NaN; its residual is still finite, so difference it instead
+                    h = self._difference_stiffness(q, prev, nodes, inputs, step)
+                    dq_free = _newton_direction(h, res[free])
+                    if not np.all(np.isfinite(dq_free)):
+                        break
+                ratio = float((np.abs(dq_free) / (limit_free * radius)).max())
+                if ratio > 1.0:
+                    dq_free /= ratio
+                n_res = self._norm(res)  # res is fixed during the line search
+                q_try = None
             alpha = 1.0
-            n_res = self._norm(res)  # res is fixed during the line search
-            for _ in range(8):
-                q_try = q.copy()
-                q_try[free] += alpha * dq_free
+            for trial_number in range(8):
+                if trial_number > 0 or q_try is None:
+                    q_try = q.copy()
+                    q_try[free] += alpha * dq_free
                 trial = self._evaluate(q_try, prev, nodes, inputs, step)
-                m_try = self._scaled(trial[0], load)
                 # accept on the Euclidean norm (smooth, so Newton's direction descends on it);
                 # convergence is still judged on the largest component
-                n_try = self._norm(trial[0])
+                if compiled:
+                    m_try, n_try = solver_kernel._merits(trial[0], free_i64, scale)
+                    m_try /= load
+                else:
+                    m_try = self._scaled(trial[0], load)
+                    n_try = self._norm(trial[0])
                 if n_try < n_res or alpha < 0.02:
                     break
-                if np.isfinite(n_try):
+                if math.isfinite(n_try):
                     # shorten by the minimum of the quadratic through f(0), f'(0) = -2 f(0)
                     # (Newton's direction) and f(1) of f = |res|^2, safeguarded to [0.1, 0.5]
                     # (halving alone took 2-3 trials after a large overshoot)
                     f0, f1 = n_res**2, n_try**2
-                    alpha *= float(np.clip(f0 / (f0 + f1), 0.1, 0.5))
+                    alpha *= min(max(f0 / (f0 + f1), 0.1), 0.5)  # np.clip's value
                 else:
                     alpha *= 0.5
-            if not np.isfinite(m_try):
+            if not math.isfinite(m_try):
                 break  # never step onto a pose where the contact is undefined
             # trust radius, in units of STEP_LIMIT (see TRUST_GROWTH); a line search that
             # ended at its floor without a descent says nothing about the length: reset
-            taken = alpha * float((np.abs(dq_free) / limit_free).max())
+            if compiled:
+                taken = alpha * size
+            else:
+                taken = alpha * float((np.abs(dq_free) / limit_free).max())
             if alpha == 1.0:
                 radius = min(1.0, max(radius, TRUST_GROWTH * taken))
             else:
@@ -1072,6 +1122,23 @@ class CycleSolver:
             residual=merit,
             nodes_in_contact=in_contact,
         )
+
+    def _fallback_direction(self, kmat, res, status, q, prev, nodes, inputs, step):
+        """Newton step (k,) where the compiled solve gave none (``status`` SINGULAR or
+        NOT_FINITE): the least-squares step of a singular stiffness, else (or when that is
+        not finite) the step on the difference stiffness, as ``solve_step``'s numpy lines;
+        None when neither is finite."""
+        free = self.free
+        if status == solver_kernel.SINGULAR:
+            dq = _newton_direction(kmat[np.ix_(free, free)], res[free])
+            if np.isfinite(dq).all():
+                return dq
+        # a node whose femoral normal is undefined (the field's edge, e.g. the trochlear
+        # bridge resting on a PS spine) poisons the analytic stiffness with NaN; its
+        # residual is still finite, so difference it instead
+        h = self._difference_stiffness(q, prev, nodes, inputs, step)
+        dq = _newton_direction(h, res[free])
+        return dq if np.all(np.isfinite(dq)) else None
 
     def _difference_stiffness(self, q, prev, nodes, inputs, step) -> np.ndarray:
         """dG/dq over the free coordinates (k, k) by forward differences of the residual.
@@ -1322,6 +1389,15 @@ class CycleSolver:
         of its m nodes in contact."""
         if self.setup.friction == 0 or self.setup.control != "force":
             return  # _friction_start does not use it (displacement control: 10-15 ms a cycle)
+        if contact_kernel.enabled():
+            # one compiled gather (the same copies and products as the masks below)
+            k = len(st.pressure)
+            x, n, pa = np.empty((k, 3)), np.empty((k, 3)), np.empty(k)
+            m = solver_kernel._gather_contact(
+                st.pressure, nodes.positions, nodes.normals, nodes.areas, x, n, pa
+            )
+            self._last_contact = (step, q.copy(), np.array(q_from, float), x[:m], n[:m], pa[:m])
+            return
         c = st.pressure > 0
         pa = st.pressure[c] * nodes.areas[c]
         self._last_contact = (
@@ -1406,10 +1482,16 @@ class CycleSolver:
             # the whole model compiled: its set-up (the last solve's friction, B^T K B,
             # the start residual) and its Newton loop, one call (issue 15, session 6:
             # the set-up's numpy calls cost about as much as the compiled loop)
+            dg, dg_mode = np.zeros(6), 0
             if r_step != step:
-                dg = self._applied(q1, inputs, step)[0] - self._applied(q1, inputs, r_step)[0]
-            else:
-                dg = np.zeros(6)
+                if self.setup.ligaments is None:
+                    dg_mode = 1  # formed in the kernel from the two steps' loads
+                else:
+                    a_now, a_before = (
+                        self._applied(q1, inputs, step),
+                        self._applied(q1, inputs, r_step),
+                    )
+                    dg = a_now[0] - a_before[0]
             out = np.empty(6)
             ok = friction_kernel.start_step(
                 out,
@@ -1429,6 +1511,10 @@ class CycleSolver:
                 eps0,
                 eps,
                 dg,
+                dg_mode,
+                self._applied_parameters(),
+                self._loads_row(inputs, step),
+                self._loads_row(inputs, r_step),
                 STEP_LIMIT[free],
                 self._residual_scale,
                 FRICTION_START_TOLERANCE * load,
@@ -1513,6 +1599,37 @@ class CycleSolver:
             return None
         free = self.free
         target = _prescribed_pose(inputs, step)
+        s = self.setup
+        if (
+            contact_kernel.enabled()
+            and solver_kernel.COMPILED_SOLVE
+            and (s.ligaments is None or s.control != "force")
+        ):
+            # the same linearised step in one compiled call (rhs with the applied loads'
+            # change, the free solve); K dq as a sequential sum instead of BLAS's
+            before = _prescribed_pose(inputs, step - 1)
+            rhs, step_free = np.empty(6), np.empty(len(free))
+            ag, ak = self._applied_scratch
+            status = solver_kernel._tangent(
+                k1,
+                q1,
+                target,
+                before,
+                self._free_i64,
+                self._applied_parameters(),
+                self._loads_row(inputs, step),
+                self._loads_row(inputs, step - 1),
+                ag,
+                ak,
+                rhs,
+                step_free,
+            )
+            if status == solver_kernel.SINGULAR:
+                step_free = _newton_direction(k1[np.ix_(free, free)], rhs[free])
+            if status == solver_kernel.NOT_FINITE or not np.isfinite(step_free).all():
+                return None
+            target[free] = q1[free] + step_free
+            return target
         dq = target - _prescribed_pose(inputs, step - 1)
         dq[free] = 0.0
         rhs = k1 @ dq

@@ -223,3 +223,110 @@ def _free_solve(kmat, res, free, out):
             acc -= a[i, j] * out[j]
         out[i] = acc / a[i, i]
     return SOLVED
+
+
+@_njit
+def _newton_trial(kmat, res, q, free, limit, radius, scale, dq, q_try):
+    """One Newton iteration's direction and first trial (``CycleSolver.solve_step``).
+
+    dq (k,) = :func:`_free_solve` of kmat (6, 6), res (6,) over ``free``, shortened to at
+    most ``radius`` times the step limits ``limit`` (k,); q_try (6,) = q with dq added to
+    its free coordinates. Returns (status, |res| over the free coordinates scaled by
+    ``scale``, max |dq| / limit): status SOLVED, SINGULAR (dq undefined: the caller takes
+    the least-squares step) or NOT_FINITE (h or dq not finite). The same operations as the
+    numpy lines they replace, except the norm's sum (sequential here, BLAS's ddot there).
+    """
+    status = _free_solve(kmat, res, free, dq)
+    if status != SOLVED:
+        return status, 0.0, 0.0
+    n = len(free)
+    for i in range(n):
+        if not math.isfinite(dq[i]):
+            return NOT_FINITE, 0.0, 0.0
+    return _trial_from(res, q, free, limit, radius, scale, dq, q_try)
+
+
+@_njit
+def _trial_from(res, q, free, limit, radius, scale, dq, q_try):
+    """:func:`_newton_trial` after its solve: dq (k,) given (finite), shortened in place."""
+    n = len(free)
+    ratio = abs(dq[0]) / (limit[0] * radius)
+    for i in range(1, n):
+        v = abs(dq[i]) / (limit[i] * radius)
+        if v > ratio:
+            ratio = v
+    if ratio > 1.0:
+        for i in range(n):
+            dq[i] /= ratio
+    acc = 0.0
+    for i in range(n):
+        x = res[free[i]] * scale[i]
+        acc += x * x
+    taken = abs(dq[0]) / limit[0]
+    for i in range(1, n):
+        v = abs(dq[i]) / limit[i]
+        if v > taken:
+            taken = v
+    for i in range(6):
+        q_try[i] = q[i]
+    for i in range(n):
+        q_try[free[i]] += dq[i]
+    return SOLVED, math.sqrt(acc), taken
+
+
+@_njit
+def _merits(residual, free, scale):
+    """(:func:`_scaled_max`, the scaled Euclidean norm) of a residual (6,) over ``free``."""
+    acc = 0.0
+    for i in range(len(free)):
+        x = residual[free[i]] * scale[i]
+        acc += x * x
+    return _scaled_max(residual, free, scale), math.sqrt(acc)
+
+
+@_njit
+def _any_positive(values):
+    """True when any entry is > 0 (``(values > 0).any()``)."""
+    for i in range(len(values)):
+        if values[i] > 0:
+            return True
+    return False
+
+
+@_njit
+def _gather_contact(pressure, positions, normals, areas, x, n, pa):
+    """The nodes with pressure > 0 (in order) into x, n (k, 3) and pa = pressure x area
+    (k,), k >= their count; returns the count (``CycleSolver._remember_contact``)."""
+    m = 0
+    for i in range(len(pressure)):
+        p = pressure[i]
+        if p > 0:
+            for j in range(3):
+                x[m, j] = positions[i, j]
+                n[m, j] = normals[i, j]
+            pa[m] = p * areas[i]
+            m += 1
+    return m
+
+
+@_njit
+def _tangent(k1, q1, target, before, free, par, loads_now, loads_before, ag, ak, rhs, step):
+    """``CycleSolver._tangent_guess``'s linearised step without ligaments, in one call.
+
+    rhs (6,) = k1 (q_target - q_before, free entries 0) + the applied loads' change at q1
+    (loads_now, loads_before: (axial N, AP N, IE N m) of the two steps); step (k,) =
+    :func:`_free_solve` of (k1, rhs). ag, ak: scratch of :func:`_applied`. Returns the
+    solve's status (rhs is formed either way, for the least-squares fallback)."""
+    _applied(q1, par, loads_now[0], loads_now[1], loads_now[2], ag, ak)
+    ga = ag.copy()
+    _applied(q1, par, loads_before[0], loads_before[1], loads_before[2], ag, ak)
+    is_free = np.zeros(6, dtype=np.bool_)
+    for i in range(len(free)):
+        is_free[free[i]] = True
+    for i in range(6):
+        acc = 0.0
+        for j in range(6):
+            if not is_free[j]:
+                acc += k1[i, j] * (target[j] - before[j])
+        rhs[i] = acc + (ga[i] - ag[i])
+    return _free_solve(k1, rhs, free, step)
