@@ -230,8 +230,9 @@ def field_spacing_mm(femoral_mesh: TriMesh, insert_mesh: TriMesh) -> float:
 #: Femoral fields this process cast, by the femur's content and the grid (FIELD_CACHE_SIZE
 #: most recent): geometries that differ in the insert only (a sweep of insert parameters,
 #: library cases on one femur design) regenerate the same femur, and its field is the same
-#: ray cast (0.15-0.2 s of each CycleModel on the demo).
-FIELD_CACHE_SIZE = 4
+#: ray cast (0.15-0.2 s of each CycleModel on the demo). Two: a sweep that varies the femur
+#: gains nothing from more, and each held field is up to ~10 MB at 40k nodes.
+FIELD_CACHE_SIZE = 2
 _FIELDS: dict = {}
 
 

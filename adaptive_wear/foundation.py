@@ -7,7 +7,7 @@ Two pieces, both precomputed once per geometry:
     the femoral frame F: the surface point at ML position x and sagittal angle theta is
     ``(x, 0, 0) + r * n_s(theta)`` with ``n_s(theta) = (0, -sin theta, -cos theta)`` (theta
     from -z towards -y, so theta = flexion angle of the contact). It is sampled once by
-    casting rays from outside towards the axis (embree through trimesh), so the first hit is
+    casting rays from outside towards the axis (embree, meshing.raycast), so the first hit is
     the outer articular surface whether the femur is a closed solid, an open patch or several
     bodies. The signed function g(p) = rho(p) - r(x(p), theta(p)) is negative inside the
     femur; it and its gradient come from bilinear interpolation, fully vectorised. Free

@@ -1,7 +1,8 @@
 """Local thickness of a closed solid by ray casting, and the shared ray-casting helper.
 
-Ray casting goes through trimesh's embree binding (``embreex``) when it is installed, which is
-orders of magnitude faster than trimesh's pure-numpy fallback; the fallback is used otherwise.
+Ray casting goes through embree (``embreex``, driven by :mod:`meshing.raycast` with trimesh's
+arithmetic but without importing trimesh) when it is installed, which is orders of magnitude
+faster than trimesh's pure-numpy fallback; the fallback is used otherwise.
 Embree works in single precision, so it is used only to find *which* triangle a ray hits; the
 hit distance is then recomputed in double precision against that triangle's plane.
 """
