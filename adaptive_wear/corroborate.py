@@ -854,7 +854,8 @@ def run_study(
         from adaptive_wear.sweep import geometry_key
 
         geometry = {i: geometry_key(loaded[i]) for i in todo}
-        warm = _run_pinned(jobs, todo, geometry, n_workers, finished)
+        cost = {i: _expected_cost(loaded[i], long_term) for i in todo}
+        warm = _run_pinned(jobs, todo, geometry, n_workers, finished, cost=cost)
     if warm is not None:
         warm.join()
     cases = [r for r in results if r is not None]
@@ -897,6 +898,34 @@ def next_case(
     return remaining[0]
 
 
+def worth_sharing(
+    i: int,
+    remaining: Sequence[int],
+    geometry: Mapping[int, str],
+    holders: int,
+    cost: Mapping[int, float],
+    done: Sequence[tuple[float, float, bool]],
+) -> bool:
+    """Whether a free worker should build the geometry other workers hold to run case ``i``
+    (issue 15): only when the build and the case take it less time than the ``holders``
+    need for the cases of that geometry still waiting (``remaining``). At the end of a
+    study a second build of a geometry (0.7-1.4 s) for its last short cases (0.3-0.5 s
+    each) made the study end later than leaving them to the worker that holds it.
+
+    cost : {case: relative cost} (:func:`_expected_cost`); done : (cost, seconds, whether
+    it built its geometry) of the finished cases, from which the seconds per unit of cost
+    (median over cases that built nothing) and a build's seconds (median excess of the
+    cases that built) are estimated. Without both estimates: True (share, as before).
+    """
+    plain = [t / c for c, t, built in done if not built and c > 0]
+    if not plain or not any(built for _, _, built in done):
+        return True
+    rate = float(np.median(plain))
+    build_s = float(np.median([max(0.0, t - rate * c) for c, t, built in done if built]))
+    queue_s = rate * sum(cost[j] for j in remaining if geometry[j] == geometry[i])
+    return build_s + rate * cost[i] < queue_s / max(1, holders)
+
+
 def _worker_loop(conn) -> None:
     """A corroborate worker: run the jobs received on ``conn`` until None or EOF."""
     try:
@@ -917,11 +946,14 @@ def _start_worker(ctx):
     return proc, parent
 
 
-def _run_pinned(jobs, todo, geometry, n_workers, finished):
+def _run_pinned(jobs, todo, geometry, n_workers, finished, cost=None):
     """Run the cases ``todo`` on ``n_workers`` processes, one case in flight per worker,
     each worker given its next case by :func:`next_case` (a shared pool cannot say which
     worker takes a case: both workers built most of the library's 4 geometries). Plain
     processes and pipes: every worker is forked before the parent starts any thread.
+    cost : {case: relative cost}; given, a free worker builds a geometry another worker
+    holds only when :func:`worth_sharing` says it ends the study sooner, else it waits
+    (and gets a case when every worker is free again).
     Returns the thread importing the figures' modules (started once the workers exist)."""
     import multiprocessing
     from multiprocessing.connection import wait
@@ -936,13 +968,25 @@ def _run_pinned(jobs, todo, geometry, n_workers, finished):
     workers = [_start_worker(ctx) for _ in range(n_workers)]
     held: list[list[str]] = [[] for _ in range(n_workers)]  # each worker's cache, oldest first
     running: dict[int, int] = {}  # worker -> case index
+    built: dict[int, bool] = {}  # case -> its worker built the geometry for it
+    done: list[tuple[float, float, bool]] = []  # (cost, seconds, built) of finished cases
 
     def give(w: int) -> None:
         if not remaining:
             return
         others = {g for v in range(n_workers) if v != w for g in held[v]}
         i = next_case(remaining, geometry, held[w], others)
+        holders = sum(geometry[i] in held[v] for v in range(n_workers) if v != w)
+        if (
+            cost is not None
+            and running  # else every worker is free: this one takes it
+            and geometry[i] not in held[w]
+            and holders
+            and not worth_sharing(i, remaining, geometry, holders, cost, done)
+        ):
+            return  # left to the workers holding its geometry: this one waits
         remaining.remove(i)
+        built[i] = geometry[i] not in held[w]
         if geometry[i] in held[w]:
             held[w].remove(geometry[i])
         held[w].append(geometry[i])
@@ -970,8 +1014,13 @@ def _run_pinned(jobs, todo, geometry, n_workers, finished):
                     workers[w][1].close()
                     workers[w] = _start_worker(ctx)
                     held[w] = []
+                if cost is not None and result.ok and not result.cached:
+                    done.append((cost[i], result.runtime_s, built[i]))
                 finished(i, result)
                 give(w)
+            for v in range(n_workers):  # the waiting workers: is sharing now worth it?
+                if v not in running:
+                    give(v)
     except BaseException:
         for proc, _ in workers:
             proc.terminate()
@@ -1422,10 +1471,10 @@ def write_outputs(study: Study) -> None:
                     "sd": p["sd"],
                     "labels": p["cases"],
                     "subtitle": (
-                        f"LOO R$^2$ {_num(r['loo_r2'], '.2f')} "
+                        f"LOO R\u00b2 {_num(r['loo_r2'], '.2f')} "
                         f"[{_num(r['loo_r2_ci_low'], '.2f')}, "
                         f"{_num(r['loo_r2_ci_high'], '.2f')}], "
-                        f"R$^2$ {_num(r['r2'], '.2f')}\nK = {_num(r['constant_fitted'], '.3g')} "
+                        f"R\u00b2 {_num(r['r2'], '.2f')}\nK = {_num(r['constant_fitted'], '.3g')} "
                         f"[{_num(r['constant_ci_low'], '.3g')}, "
                         f"{_num(r['constant_ci_high'], '.3g')}], n = {r['n_cases']}"
                     ),
@@ -1650,7 +1699,7 @@ def _num(x, fmt: str) -> str:
 
 def plot_measured_vs_pressure(path: Path, cases: Sequence[CaseResult]) -> Path | None:
     """Measured wear rate against the cycle-averaged contact pressure of each case."""
-    from adaptive_wear.writers.plots import DEFAULT_DPI, _figure, _save
+    from adaptive_wear.writers.plots import DEFAULT_DPI, RATE_UNITS, _figure, _save
 
     pts = [c for c in cases if c.ok and c.measured is not None and c.mean_pressure_MPa is not None]
     fig = _figure(figsize=(5.6, 4.4))
@@ -1667,7 +1716,7 @@ def plot_measured_vs_pressure(path: Path, cases: Sequence[CaseResult]) -> Path |
     else:
         ax.text(0.5, 0.5, "no case with a measured rate", ha="center", transform=ax.transAxes)
     ax.set_xlabel("cycle-averaged contact pressure (MPa)")
-    ax.set_ylabel("measured wear rate (mm$^3$/Mc)")
+    ax.set_ylabel(f"measured wear rate ({RATE_UNITS})")
     ax.set_title(f"measured wear against contact pressure (n = {len(pts)})")
     ax.grid(True, alpha=0.3)
     return _save(fig, path, DEFAULT_DPI)

@@ -53,6 +53,11 @@ PANEL_TITLE_LINE_IN = 0.14
 PANEL_HEAD_IN = 0.2
 PANEL_HEAD_LINE_IN = 0.19
 PANEL_HEAD_TOP_IN = 0.08
+#: Wear-rate units of the corroboration figures with Unicode superscripts (R\u00b2 likewise)
+#: instead of mathtext's ``mm$^3$``: the same text, but the first mathtext string of a
+#: process builds matplotlib's pyparsing grammar and each is parsed again per draw (about
+#: a tenth of the panel figure's CPU time, issue 15). The other figures keep mathtext.
+RATE_UNITS = "mm\u00b3/Mc"
 
 
 def _wrapped(title: str, width: int = TITLE_WIDTH) -> str:
@@ -460,7 +465,7 @@ def plot_predicted_vs_measured_panels(
     *,
     panels: Sequence[Mapping[str, Any]],
     title: str,
-    quantity: str = "wear rate (mm$^3$/Mc)",
+    quantity: str = f"wear rate ({RATE_UNITS})",
     dpi: float = DEFAULT_DPI,
     split: bool = False,
 ) -> Path:
@@ -675,7 +680,7 @@ def plot_influence(
     ax_k.set_yticks(y, [str(c) for c in cases], fontsize=7)
     ax_k.invert_yaxis()
     ax_k.set_xlabel("change of fitted constant when left out (%)")
-    ax_r.set_xlabel("change of leave-one-out R$^2$ when left out")
+    ax_r.set_xlabel("change of leave-one-out R\u00b2 when left out")
     ax_v.barh(y, 100.0 * np.nan_to_num(share), color="0.6")
     ax_v.set_xlabel("share of variance (%)")
     ax_v.grid(True, axis="x", alpha=0.3)
