@@ -33,57 +33,94 @@ def friction(x, n, pa, rot, org, rot0, org0, mu, eps_mm, gen, k):  # pragma: no 
         gen[i] = 0.0
         for j in range(6):
             k[i, j] = 0.0
-    r = np.empty(3)
-    rp = np.empty(3)
-    v = np.empty(3)
-    u = np.empty(3)
-    d = np.empty((3, 3))
-    p = np.empty((3, 3))
+    # per node in scalars (the 3 x 3 blocks as locals, not small arrays: LLVM keeps them
+    # in registers), the operations and their order as in the loops they unroll
+    a00, a01, a02 = a[0, 0], a[0, 1], a[0, 2]
+    a10, a11, a12 = a[1, 0], a[1, 1], a[1, 2]
+    a20, a21, a22 = a[2, 0], a[2, 1], a[2, 2]
+    o0, o1, o2 = org[0], org[1], org[2]
+    b0, b1, b2 = org0[0], org0[1], org0[2]  # the previous origin
     for m in range(x.shape[0]):
-        for i in range(3):
-            r[i] = x[m, i] - org[i]
-        for i in range(3):
-            rp[i] = a[i, 0] * r[0] + a[i, 1] * r[1] + a[i, 2] * r[2]
-        for i in range(3):
-            v[i] = x[m, i] - (rp[i] + org0[i])
-        vn = v[0] * n[m, 0] + v[1] * n[m, 1] + v[2] * n[m, 2]
-        for i in range(3):
-            v[i] -= vn * n[m, i]
-        size = math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2] + eps_mm * eps_mm)
+        x0, x1, x2 = x[m, 0], x[m, 1], x[m, 2]
+        n0, n1, n2 = n[m, 0], n[m, 1], n[m, 2]
+        r0, r1, r2 = x0 - o0, x1 - o1, x2 - o2
+        rp0 = a00 * r0 + a01 * r1 + a02 * r2
+        rp1 = a10 * r0 + a11 * r1 + a12 * r2
+        rp2 = a20 * r0 + a21 * r1 + a22 * r2
+        v0 = x0 - (rp0 + b0)
+        v1 = x1 - (rp1 + b1)
+        v2 = x2 - (rp2 + b2)
+        vn = v0 * n0 + v1 * n1 + v2 * n2
+        v0 -= vn * n0
+        v1 -= vn * n1
+        v2 -= vn * n2
+        size = math.sqrt(v0 * v0 + v1 * v1 + v2 * v2 + eps_mm * eps_mm)
         c = -mu * pa[m] / size
-        lx, ly, lz = c * v[0], c * v[1], c * v[2]
+        lx, ly, lz = c * v0, c * v1, c * v2
         gen[0] += lx
         gen[1] += ly
         gen[2] += lz
-        gen[3] += r[1] * lz - r[2] * ly
-        gen[4] += r[2] * lx - r[0] * lz
-        gen[5] += r[0] * ly - r[1] * lx
+        gen[3] += r1 * lz - r2 * ly
+        gen[4] += r2 * lx - r0 * lz
+        gen[5] += r0 * ly - r1 * lx
         # c D, D = I - n n^T - u u^T with u = v / size (the same quotients, three of them)
-        for i in range(3):
-            u[i] = v[i] / size
-        for i in range(3):
-            for j in range(3):
-                eye = 1.0 if i == j else 0.0
-                d[i, j] = c * (eye - n[m, i] * n[m, j] - u[i] * u[j])
-        # [r]x c D
-        for j in range(3):
-            p[0, j] = r[1] * d[2, j] - r[2] * d[1, j]
-            p[1, j] = r[2] * d[0, j] - r[0] * d[2, j]
-            p[2, j] = r[0] * d[1, j] - r[1] * d[0, j]
-        # [c D; [r]x c D] [I, -[r']x]: a row w times [r']x is (w1 r'2 - w2 r'1,
-        # w2 r'0 - w0 r'2, w0 r'1 - w1 r'0)
-        for i in range(3):
-            for j in range(3):
-                k[i, j] += d[i, j]
-                k[3 + i, j] += p[i, j]
-            w0, w1, w2 = d[i, 0], d[i, 1], d[i, 2]
-            k[i, 3] -= w1 * rp[2] - w2 * rp[1]
-            k[i, 4] -= w2 * rp[0] - w0 * rp[2]
-            k[i, 5] -= w0 * rp[1] - w1 * rp[0]
-            w0, w1, w2 = p[i, 0], p[i, 1], p[i, 2]
-            k[3 + i, 3] -= w1 * rp[2] - w2 * rp[1]
-            k[3 + i, 4] -= w2 * rp[0] - w0 * rp[2]
-            k[3 + i, 5] -= w0 * rp[1] - w1 * rp[0]
+        u0, u1, u2 = v0 / size, v1 / size, v2 / size
+        # then [r]x c D, and [c D; [r]x c D] [I, -[r']x]: a row w times [r']x is
+        # (w1 r'2 - w2 r'1, w2 r'0 - w0 r'2, w0 r'1 - w1 r'0)
+        d00 = c * (1.0 - n0 * n0 - u0 * u0)
+        d01 = c * (0.0 - n0 * n1 - u0 * u1)
+        d02 = c * (0.0 - n0 * n2 - u0 * u2)
+        d10 = c * (0.0 - n1 * n0 - u1 * u0)
+        d11 = c * (1.0 - n1 * n1 - u1 * u1)
+        d12 = c * (0.0 - n1 * n2 - u1 * u2)
+        d20 = c * (0.0 - n2 * n0 - u2 * u0)
+        d21 = c * (0.0 - n2 * n1 - u2 * u1)
+        d22 = c * (1.0 - n2 * n2 - u2 * u2)
+        p00 = r1 * d20 - r2 * d10
+        p10 = r2 * d00 - r0 * d20
+        p20 = r0 * d10 - r1 * d00
+        p01 = r1 * d21 - r2 * d11
+        p11 = r2 * d01 - r0 * d21
+        p21 = r0 * d11 - r1 * d01
+        p02 = r1 * d22 - r2 * d12
+        p12 = r2 * d02 - r0 * d22
+        p22 = r0 * d12 - r1 * d02
+        k[0, 0] += d00
+        k[3, 0] += p00
+        k[0, 1] += d01
+        k[3, 1] += p01
+        k[0, 2] += d02
+        k[3, 2] += p02
+        k[0, 3] -= d01 * rp2 - d02 * rp1
+        k[0, 4] -= d02 * rp0 - d00 * rp2
+        k[0, 5] -= d00 * rp1 - d01 * rp0
+        k[3, 3] -= p01 * rp2 - p02 * rp1
+        k[3, 4] -= p02 * rp0 - p00 * rp2
+        k[3, 5] -= p00 * rp1 - p01 * rp0
+        k[1, 0] += d10
+        k[4, 0] += p10
+        k[1, 1] += d11
+        k[4, 1] += p11
+        k[1, 2] += d12
+        k[4, 2] += p12
+        k[1, 3] -= d11 * rp2 - d12 * rp1
+        k[1, 4] -= d12 * rp0 - d10 * rp2
+        k[1, 5] -= d10 * rp1 - d11 * rp0
+        k[4, 3] -= p11 * rp2 - p12 * rp1
+        k[4, 4] -= p12 * rp0 - p10 * rp2
+        k[4, 5] -= p10 * rp1 - p11 * rp0
+        k[2, 0] += d20
+        k[5, 0] += p20
+        k[2, 1] += d21
+        k[5, 1] += p21
+        k[2, 2] += d22
+        k[5, 2] += p22
+        k[2, 3] -= d21 * rp2 - d22 * rp1
+        k[2, 4] -= d22 * rp0 - d20 * rp2
+        k[2, 5] -= d20 * rp1 - d21 * rp0
+        k[5, 3] -= p21 * rp2 - p22 * rp1
+        k[5, 4] -= p22 * rp0 - p20 * rp2
+        k[5, 5] -= p20 * rp1 - p21 * rp0
     # the columns times A (the slip of the point now at x is turned back by A)
     t = np.empty(3)
     for i in range(6):
@@ -112,28 +149,34 @@ def force(x, n, pa, rot, org, rot0, org0, mu, eps_mm, gen):  # pragma: no cover 
             a[i, j] = rot0[i, 0] * rot[j, 0] + rot0[i, 1] * rot[j, 1] + rot0[i, 2] * rot[j, 2]
     for i in range(6):
         gen[i] = 0.0
-    r = np.empty(3)
-    rp = np.empty(3)
-    v = np.empty(3)
+    a00, a01, a02 = a[0, 0], a[0, 1], a[0, 2]
+    a10, a11, a12 = a[1, 0], a[1, 1], a[1, 2]
+    a20, a21, a22 = a[2, 0], a[2, 1], a[2, 2]
+    o0, o1, o2 = org[0], org[1], org[2]
+    b0, b1, b2 = org0[0], org0[1], org0[2]
     for m in range(x.shape[0]):
-        for i in range(3):
-            r[i] = x[m, i] - org[i]
-        for i in range(3):
-            rp[i] = a[i, 0] * r[0] + a[i, 1] * r[1] + a[i, 2] * r[2]
-        for i in range(3):
-            v[i] = x[m, i] - (rp[i] + org0[i])
-        vn = v[0] * n[m, 0] + v[1] * n[m, 1] + v[2] * n[m, 2]
-        for i in range(3):
-            v[i] -= vn * n[m, i]
-        size = math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2] + eps_mm * eps_mm)
+        x0, x1, x2 = x[m, 0], x[m, 1], x[m, 2]
+        n0, n1, n2 = n[m, 0], n[m, 1], n[m, 2]
+        r0, r1, r2 = x0 - o0, x1 - o1, x2 - o2
+        rp0 = a00 * r0 + a01 * r1 + a02 * r2
+        rp1 = a10 * r0 + a11 * r1 + a12 * r2
+        rp2 = a20 * r0 + a21 * r1 + a22 * r2
+        v0 = x0 - (rp0 + b0)
+        v1 = x1 - (rp1 + b1)
+        v2 = x2 - (rp2 + b2)
+        vn = v0 * n0 + v1 * n1 + v2 * n2
+        v0 -= vn * n0
+        v1 -= vn * n1
+        v2 -= vn * n2
+        size = math.sqrt(v0 * v0 + v1 * v1 + v2 * v2 + eps_mm * eps_mm)
         c = -mu * pa[m] / size
-        lx, ly, lz = c * v[0], c * v[1], c * v[2]
+        lx, ly, lz = c * v0, c * v1, c * v2
         gen[0] += lx
         gen[1] += ly
         gen[2] += lz
-        gen[3] += r[1] * lz - r[2] * ly
-        gen[4] += r[2] * lx - r[0] * lz
-        gen[5] += r[0] * ly - r[1] * lx
+        gen[3] += r1 * lz - r2 * ly
+        gen[4] += r2 * lx - r0 * lz
+        gen[5] += r0 * ly - r1 * lx
 
 
 @_njit
