@@ -22,10 +22,14 @@ Pipeline
    Geometry, initial stage and femoral radius field are cached per worker process, keyed on
    the geometry section (plus ``material.thickness_mm`` and, for the field, the flexion
    range), so a study that does not vary geometry builds them once per worker.
-4. :func:`run_sweep`: a local process pool (``--workers``, default ``os.cpu_count()``; one
-   worker runs in-process; on Linux the pool forks after this process ran the first
-   sample of a one-cycle study, so the workers inherit the imports, the geometry and the
-   compiled kernels) or a Dask cluster (``--scheduler ADDRESS``). Every finished
+4. :func:`run_sweep`: local processes (``--workers``, default ``os.cpu_count()``; one
+   worker runs in-process) or a Dask cluster (``--scheduler ADDRESS``). Before a
+   one-cycle study's first sample this process builds its geometry, stage and field while
+   a thread loads numba's cached kernels (:func:`_prepare`); on Linux it then forks
+   ``workers - 1`` children, which inherit the imports, the geometry and the kernels, and
+   computes samples itself beside them (:func:`_run_shared`). Each thread of a process
+   gets its own copy of a cached field (the kernels keep scratch arrays on it), so a
+   sample's rows do not depend on what ran before or beside it. Every finished
    sample is appended to ``sweep_samples.jsonl`` (one JSON record per line, flushed and
    fsynced), so ``--resume`` skips finished samples. A sample that raises is recorded with
    status ``failed`` and its error; the study goes on. A sample lost to the infrastructure
@@ -388,6 +392,8 @@ _GEOMETRY_CACHE: OrderedDict = OrderedDict()  # key -> (geometry, initial stage)
 _FIELD_CACHE: OrderedDict = OrderedDict()  # (geometry key, flexion min, max) -> field
 _FLEXION_CACHE: OrderedDict = OrderedDict()  # simulator section -> (flexion min, max)
 CACHE_STATS = {"geometry_builds": 0, "field_builds": 0}
+#: this thread's copies of the cached fields: {field key: (cached field, the copy)}
+_THREAD_FIELDS = threading.local()
 
 
 def clear_worker_cache() -> None:
@@ -397,6 +403,28 @@ def clear_worker_cache() -> None:
         _FIELD_CACHE.clear()
         _FLEXION_CACHE.clear()
         CACHE_STATS.update(geometry_builds=0, field_builds=0)
+    _THREAD_FIELDS.__dict__.clear()
+
+
+def _thread_field(fkey, fld):
+    """This thread's own copy of the cached field ``fld``.
+
+    The compiled kernels keep scratch arrays on the field between calls
+    (``wall_kernel._buffers``: not thread-safe, one cycle at a time), so two samples on
+    two threads of one process (a Dask worker's threads; a ``processes=False`` cluster)
+    must not share one field object. A shallow copy shares the radius table and the other
+    arrays, which nothing writes, and gets its own attributes; the cached field itself
+    never runs a cycle. Within one thread the copy is kept, so its lazily built tables
+    (``contact_kernel.field_grid``) are built once per thread.
+    """
+    import copy
+
+    mine = _THREAD_FIELDS.__dict__.setdefault("fields", OrderedDict())
+    hit = mine.get(fkey)
+    if hit is None or hit[0] is not fld:
+        hit = (fld, copy.copy(fld))
+    _lru_put(mine, fkey, hit)
+    return hit[1]
 
 
 def geometry_key(case: Case) -> str:
@@ -453,7 +481,7 @@ def shared_parts(case: Case):
             fld = CycleModel(case, geometry).field
             CACHE_STATS["field_builds"] += 1
         _lru_put(_FIELD_CACHE, fkey, fld)
-    return geometry, stage, fld
+    return geometry, stage, _thread_field(fkey, fld)
 
 
 #: Simulator keys that do not move the flexion of the resampled profile: the set-up the
@@ -617,15 +645,67 @@ def _lost(task, e: BaseException) -> dict:
 START_METHOD = "fork" if sys.platform.startswith("linux") else "spawn"
 
 
-def _first_in_parent(plan: SweepPlan, tasks) -> list:
-    """The tasks this process runs itself before the pool forks: the first, in cycle mode
-    with a forking pool. It builds the geometry, its stage and the femoral field and
-    loads the compiled kernels from numba's disk cache (about 1 s of CPU per process,
-    issue 15); the forked workers inherit all of it instead of each doing it again. A
-    run-mode sample is a long run: it goes to the pool."""
-    if START_METHOD != "fork" or plan.mode != "cycle" or len(tasks) < 2:
-        return []
-    return tasks[:1]
+#: A one-cycle study on a forking pool of N workers: N - 1 forked children and this
+#: process compute (:func:`_run_shared`); False: N children, this process waits.
+PARENT_COMPUTES = True
+
+
+def preload_kernels() -> int:
+    """Load the compiled kernels of this package that numba's disk cache holds for this
+    machine and source, every signature its index lists, and return how many were loaded.
+
+    Without it each kernel is loaded from the cache the first time a cycle calls it
+    (0.5-1.4 s of a process's first cycle, issue 15). Run in a thread while this process
+    builds the geometry (:func:`_prepare`), most of it overlaps that build: the loading
+    is mostly LLVM's linking, which runs without the GIL. Only what the cache holds under
+    the very key the first call would look up is loaded (nothing is compiled), so the
+    kernels are the ones the first call would have loaded. Without numba, or if numba's
+    cache layout is not the one expected, nothing is done.
+    """
+    try:
+        from numba.core.registry import CPUDispatcher
+    except Exception:  # noqa: BLE001 - no numba: the numpy path needs nothing loaded
+        return 0
+    loaded, seen = 0, set()
+    for name, module in list(sys.modules.items()):
+        if module is None or not name.startswith(("adaptive_wear", "meshing")):
+            continue
+        for obj in list(vars(module).values()):
+            if not isinstance(obj, CPUDispatcher) or id(obj) in seen:
+                continue
+            seen.add(id(obj))
+            try:
+                cache = obj._cache
+                codegen = obj.targetctx.codegen()
+                for key in list(cache._cache_file._load_index()):
+                    sig = key[0]
+                    if sig in obj.overloads or key != cache._index_key(sig, codegen):
+                        continue
+                    obj.compile(sig)  # found in the cache under this key: a load
+                    loaded += 1
+            except Exception:  # noqa: BLE001 - the first call loads it as before
+                continue
+    return loaded
+
+
+def _prepare(case: Case, task: dict | None) -> None:
+    """Before the pool forks: the first sample's geometry, stage and femoral field, and
+    numba's kernels loaded beside them in a thread, so that the forked workers inherit
+    both (issue 15). Joined before returning: no thread is running when the pool forks.
+    A first sample the case does not accept fails later, in :func:`run_sample`."""
+    # every module with kernels a cycle calls, imported before the loader looks for them
+    import adaptive_wear.cycle  # noqa: F401
+    import adaptive_wear.run  # noqa: F401
+
+    loader = threading.Thread(target=preload_kernels, name="sweep-preload", daemon=True)
+    loader.start()
+    try:
+        if task is not None:
+            shared_parts(with_overrides(case, task["overrides"]))
+    except Exception:  # noqa: BLE001 - the sample records its own error
+        pass
+    finally:
+        loader.join()
 
 
 def _warm_imports(plots: bool) -> threading.Thread | None:
@@ -664,6 +744,98 @@ def _run_pool(tasks, case, workers: int, on_record, started=None):
                 rec = _lost(futures[fut], e)
             on_record(rec)
     except BaseException:
+        pool.shutdown(wait=False, cancel_futures=True)
+        raise
+    pool.shutdown(wait=True)
+
+
+def _run_shared(tasks, case, workers: int, on_record, started=None):
+    """One-cycle samples on ``workers`` processes of which this is one: ``workers - 1``
+    forked children and this process, all taking the next sample from one queue.
+
+    This process would otherwise wait for results while the children compute (issue 15):
+    computing here too needs one fork fewer for the same number of busy processes. A
+    feeder thread hands each child its next sample as soon as it returns one (two in hand
+    while the queue is long, one near its end, so that no process waits long for the last
+    samples) and records the children's samples; this process records its own. If the
+    pool breaks (a child died), its samples in flight are reported lost, as with
+    :func:`_run_pool`, and this process runs the rest.
+
+    started : called once the children exist (threads may start after it).
+    """
+    import multiprocessing
+    from collections import deque
+    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+
+    queue = deque(tasks)
+    lock = threading.Lock()  # the queue, and on_record (journal, progress, done)
+    children = workers - 1
+    inflight: dict = {}
+    broken = threading.Event()
+    stop = threading.Event()
+    errors: list = []
+    pool = ProcessPoolExecutor(max_workers=children, mp_context=multiprocessing.get_context("fork"))
+
+    def take():
+        with lock:
+            return queue.popleft() if queue else None
+
+    def record(rec):
+        with lock:
+            on_record(rec)
+
+    def top_up():
+        while not broken.is_set():
+            with lock:
+                depth = 2 if len(queue) > 2 * workers else 1
+                if len(inflight) >= depth * children or not queue:
+                    return
+                task = queue.popleft()
+            try:
+                inflight[pool.submit(run_sample, task, case)] = task
+            except Exception:  # noqa: BLE001 - a broken pool: this process runs it
+                broken.set()
+                with lock:
+                    queue.appendleft(task)
+
+    def feed():
+        try:
+            _feed()
+        except BaseException as e:  # noqa: BLE001 - raised again in this process's thread
+            errors.append(e)
+
+    def _feed():
+        while inflight and not stop.is_set():
+            finished, _ = wait(list(inflight), timeout=0.5, return_when=FIRST_COMPLETED)
+            for fut in finished:
+                task = inflight.pop(fut)
+                try:
+                    rec = fut.result()
+                except Exception as e:  # noqa: BLE001 - e.g. BrokenProcessPool
+                    broken.set()
+                    rec = _lost(task, e)
+                record(rec)
+            top_up()
+
+    feeder = None
+    try:
+        top_up()  # the first submit forks the children, before any thread of ours starts
+        if started is not None:
+            started()
+        feeder = threading.Thread(target=feed, name="sweep-feeder", daemon=True)
+        feeder.start()
+        while True:
+            task = None if errors else take()
+            if task is None:
+                feeder.join()
+                if errors:
+                    raise errors[0]
+                task = take()  # put back by a broken pool
+                if task is None:
+                    break
+            record(run_sample(task, case))
+    except BaseException:
+        stop.set()
         pool.shutdown(wait=False, cancel_futures=True)
         raise
     pool.shutdown(wait=True)
@@ -963,13 +1135,15 @@ def _run_sweep(plan, out, executor, scheduler, t0, *, workers, resume, retry_fai
         else:
             n_workers = max(1, min(n_workers, len(tasks) or 1))
             backend = f"{n_workers} local process" + ("es" if n_workers > 1 else " (in-process)")
+            shared = plan.mode == "cycle" and START_METHOD == "fork"
+            if tasks and plan.mode == "cycle" and (n_workers == 1 or shared):
+                _prepare(case, tasks[0])
             if n_workers == 1:
                 _run_inprocess(tasks, case, on_record)
+            elif tasks and shared and PARENT_COMPUTES:
+                _run_shared(tasks, case, n_workers, on_record, started=started)
             elif tasks:
-                first = _first_in_parent(plan, tasks)
-                _run_inprocess(first, case, on_record)
-                rest = tasks[len(first) :]
-                _run_pool(rest, case, min(n_workers, len(rest)), on_record, started=started)
+                _run_pool(tasks, case, n_workers, on_record, started=started)
     finally:
         journal.close()
         if bar is not None:

@@ -7,9 +7,10 @@ Each worker count runs a fresh study (same seed, friction and load offset varied
 temporary folder and reports the wall time including the start of the worker processes and
 the one-off build of the geometry and the femoral field on each worker, and the
 steady-state rate (each worker's samples after its first, at their mean time from the
-journal, summed over the workers; the in-process row's worker is this process). With
-``--scheduler`` one more row is measured on that Dask cluster. The rows of every run are
-checked to be identical to the first run's.
+journal, summed over the workers; the in-process row's worker is this process), and the
+CPU seconds of the study (this process and its finished children: the workers, the forked
+plot). With ``--scheduler`` one more row is measured on that Dask cluster (its workers'
+CPU is not counted). The rows of every run are checked to be identical to the first run's.
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import resource
 import sys
 import tempfile
 import time
@@ -34,12 +36,21 @@ VARY = [
 ]
 
 
+def _cpu_s() -> float:
+    """CPU seconds of this process and of its children that have been waited for."""
+    me, kids = (
+        resource.getrusage(resource.RUSAGE_SELF),
+        resource.getrusage(resource.RUSAGE_CHILDREN),
+    )
+    return me.ru_utime + me.ru_stime + kids.ru_utime + kids.ru_stime
+
+
 def one(plan, *, workers=None, scheduler=None) -> dict:
     sweep.clear_worker_cache()
     with tempfile.TemporaryDirectory() as tmp:
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), _cpu_s()
         s = sweep.run_sweep(plan, tmp, workers=workers, scheduler=scheduler)
-        wall = time.perf_counter() - t0
+        wall, cpu = time.perf_counter() - t0, _cpu_s() - c0
         rows = (Path(tmp) / "sweep.csv").read_text()
         recs = [json.loads(x) for x in (Path(tmp) / sweep.JOURNAL).read_text().splitlines()[1:]]
     busy = sum(r["runtime_s"] for r in recs)
@@ -53,6 +64,7 @@ def one(plan, *, workers=None, scheduler=None) -> dict:
     )
     return {
         "wall_s": wall,
+        "cpu_s": cpu,
         "per_min": 60.0 * plan.samples / wall,
         "steady_per_min": steady,
         "cpu_s_per_sample": busy / len(recs),
@@ -78,7 +90,7 @@ def main(argv=None) -> int:
         f"{os.cpu_count()} CPUs, load average before: {load}"
     )
     print(
-        f"{'backend':<28}{'wall s':>9}{'samples/min':>13}{'steady/min':>12}"
+        f"{'backend':<28}{'wall s':>9}{'CPU s':>8}{'samples/min':>13}{'steady/min':>12}"
         f"{'s/sample (worker)':>19}{'ok':>5}"
     )
     first = None
@@ -92,7 +104,7 @@ def main(argv=None) -> int:
         )
         first = first or r["rows"]
         print(
-            f"{r['backend']:<28}{r['wall_s']:>9.1f}{r['per_min']:>13.1f}"
+            f"{r['backend']:<28}{r['wall_s']:>9.1f}{r['cpu_s']:>8.1f}{r['per_min']:>13.1f}"
             f"{r['steady_per_min']:>12.1f}{r['cpu_s_per_sample']:>19.2f}{r['ok']:>5}{same}"
         )
     return 0
