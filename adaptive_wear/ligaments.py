@@ -52,6 +52,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from adaptive_wear import contact_kernel
+from adaptive_wear.solver_kernel import _toe_linear
 
 #: Strain at the end of the toe region, 2 eps_l (Blankevoort 1991; OpenSim's default
 #: ``transition_strain``, also the value of every bundle of lenhart2015.osim).
@@ -193,7 +194,11 @@ def lenhart2015(
 def blankevoort_force(
     strain: np.ndarray, *, stiffness_N: np.ndarray, transition_strain: float = TRANSITION_STRAIN
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Tension (N) and its slope d(tension)/d(strain) (N) of each bundle, (n,) each."""
+    """Tension (N) and its slope d(tension)/d(strain) (N) of each bundle, (n,) each.
+
+    The vectorised numpy form of ``solver_kernel._toe_linear`` (the compiled bundle sums
+    call that; equal bit for bit, ``tests/test_solver_compiled_steps.py``), kept as the
+    numpy path's independent reference."""
     e = np.asarray(strain, float)
     k = np.asarray(stiffness_N, float)
     et = float(transition_strain)
@@ -331,12 +336,8 @@ def _loads_kernel(fem, tib, slack, stiff, et, rot, org, gen, k):  # pragma: no c
         e = length / slack[i] - 1.0
         if e <= 0.0:
             continue  # slack: no force, no stiffness
-        if e < et:
-            t = stiff[i] * e * e / (2.0 * et)
-            slope = stiff[i] * e / et
-        else:
-            t = stiff[i] * (e - 0.5 * et)
-            slope = stiff[i]
+        # the toe-then-linear law, the scalar form the restraint springs use too
+        t, slope = _toe_linear(e, stiff[i], et)
         u = (d0 / length, d1 / length, d2 / length)
         f = (t * u[0], t * u[1], t * u[2])
         gen[0] += f[0]

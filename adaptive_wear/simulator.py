@@ -498,21 +498,6 @@ BACKSIDE_PERIODIC_RAD = 1e-6
 DEAD_ZONE_BLEND = 0.02
 
 
-def _dead_zone(value: float, width: float) -> tuple[float, float]:
-    """Spring stretch beyond a dead zone and its derivative (smoothly blended at the edge)."""
-    if width <= 0:
-        return float(value), 1.0  # a linear spring (also at exactly 0)
-    a = abs(value)
-    blend = DEAD_ZONE_BLEND * width
-    if a <= width - blend:
-        return 0.0, 0.0
-    if a >= width + blend:
-        return value - math.copysign(1.0, value) * width, 1.0
-    t = a - width + blend
-    # value != 0 here (a > width - blend > 0): copysign is np.sign, without its dispatch
-    return math.copysign(1.0, value) * t * t / (4.0 * blend), t / (2.0 * blend)
-
-
 def _slack_and_toe(width: float, toe: float) -> tuple[float, float]:
     """A dead zone without a toe is the ligament spring with a toe of +-DEAD_ZONE_BLEND."""
     if toe > 0:
@@ -525,19 +510,13 @@ def _spring(value: float, width: float, toe: float) -> tuple[float, float]:
     """Stretch of a symmetric ligament-like spring and its derivative.
 
     No stretch within the free play ``width``; beyond it x^2 / (2 toe) over the toe region
-    and x - toe / 2 after it (x: the distance beyond the free play). With toe = 0 this is
-    :func:`_dead_zone` (the kink smoothed over +-DEAD_ZONE_BLEND of the free play).
+    and x - toe / 2 after it (x: the distance beyond the free play). With toe = 0 the
+    spring engages at the edge of the free play, the kink smoothed over
+    +-DEAD_ZONE_BLEND of it (a linear spring without free play). One implementation for
+    both paths: ``solver_kernel._spring`` (compiled, or plain Python without numba), whose
+    toe-then-linear law the virtual ligaments share (``solver_kernel._toe_linear``).
     """
-    if toe <= 0:
-        return _dead_zone(value, width)
-    slack, toe = _slack_and_toe(width, toe)
-    x = abs(value) - slack
-    if x <= 0:
-        return 0.0, 0.0
-    sign = math.copysign(1.0, value)  # value != 0 here (x > 0): np.sign's value
-    if x < toe:
-        return sign * x * x / (2.0 * toe), x / toe
-    return sign * (x - 0.5 * toe), 1.0
+    return solver_kernel._spring(float(value), float(width), float(toe))
 
 
 def _spring_inverse(stretch: float, width: float, toe: float, *, near: float) -> float:

@@ -86,18 +86,35 @@ def _dead_zone(value, width):
 
 
 @_njit
+def _toe_linear(x, k, toe):
+    """(tension, d tension / dx) of the toe-then-linear law at a stretch x beyond slack:
+    0 at x <= 0, k x^2 / (2 toe) over the toe (0 < x < toe), k (x - toe / 2) beyond
+    (Blankevoort et al. 1991's ligament form). The one scalar form of the law: the
+    restraint springs (:func:`_spring`, k = 1: the products by 1 are exact, so the values
+    are those of the stretch alone) and the virtual ligaments' bundles
+    (``ligaments._loads_kernel``, k their stiffness, x their strain, toe the transition
+    strain) call it; ``ligaments.blankevoort_force`` is the vectorised numpy form (equal
+    bit for bit: ``tests/test_solver_compiled_steps.py``)."""
+    if x <= 0.0:
+        return 0.0, 0.0
+    if x < toe:
+        return k * x * x / (2.0 * toe), k * x / toe
+    return k * (x - 0.5 * toe), k
+
+
+@_njit
 def _spring(value, width, toe):
     """``simulator._spring``: (stretch, derivative) of the ligament-like spring."""
     if toe <= 0:
         return _dead_zone(value, width)
-    slack = width
-    x = abs(value) - slack
+    x = abs(value) - width
     if x <= 0:
         return 0.0, 0.0
+    # value != 0 here (x > 0): np.sign's value; times +-1 is exact, so sign * (x x / 2t)
+    # is (sign x) x / 2t
     sign = math.copysign(1.0, value)
-    if x < toe:
-        return sign * x * x / (2.0 * toe), x / toe
-    return sign * (x - 0.5 * toe), 1.0
+    stretch, slope = _toe_linear(x, 1.0, toe)
+    return sign * stretch, slope
 
 
 @_njit

@@ -254,3 +254,55 @@ def test_cycle_with_the_compiled_iteration_equals_the_numpy_lines(which, monkeyp
     if which != "demo":
         assert refined[0] >= 20
         assert worst[0] < 1e-12
+
+
+def _spring_before(value, width, toe):
+    """``simulator._spring`` as it was written before it called the compiled one (session
+    5), kept here as the reference (its dead zone inlined)."""
+    if toe <= 0:
+        if width <= 0:
+            return float(value), 1.0
+        a = abs(value)
+        blend = simulator.DEAD_ZONE_BLEND * width
+        if a <= width - blend:
+            return 0.0, 0.0
+        if a >= width + blend:
+            return value - math.copysign(1.0, value) * width, 1.0
+        t = a - width + blend
+        return math.copysign(1.0, value) * t * t / (4.0 * blend), t / (2.0 * blend)
+    x = abs(value) - width
+    if x <= 0:
+        return 0.0, 0.0
+    sign = math.copysign(1.0, value)
+    if x < toe:
+        return sign * x * x / (2.0 * toe), x / toe
+    return sign * (x - 0.5 * toe), 1.0
+
+
+def test_one_toe_linear_law_serves_springs_and_ligaments_bit_for_bit():
+    """The restraint spring through ``_toe_linear`` (k = 1) equals its former Python form,
+    and ``_toe_linear`` with a bundle's stiffness equals the numpy ``blankevoort_force``,
+    bit for bit, across slack, toe, the toe's end and the linear region."""
+    from adaptive_wear import ligaments
+
+    rng = np.random.default_rng(9)
+    values = np.concatenate([np.linspace(-5.0, 5.0, 20001), rng.normal(size=2000) * 3])
+    for width, toe in ((0.0, 0.0), (2.0, 0.0), (1.0, 1.5), (0.0, 0.7), (0.3, 1e-3)):
+        for v in values:
+            v = float(v)
+            expected = _spring_before(v, width, toe)
+            assert solver_kernel._spring(v, width, toe) == expected
+            assert simulator._spring(v, width, toe) == expected
+            # the toe's end exactly
+            assert solver_kernel._spring(width + toe, width, toe) == _spring_before(
+                width + toe, width, toe
+            )
+    et = ligaments.TRANSITION_STRAIN
+    strain = np.concatenate(
+        [np.linspace(-0.05, 0.2, 5001), [0.0, -0.0, et, np.nextafter(et, 0), 1e-300]]
+    )
+    stiff = rng.uniform(100.0, 9000.0, len(strain))
+    tension, slope = ligaments.blankevoort_force(strain, stiffness_N=stiff, transition_strain=et)
+    for e, k, t_ref, s_ref in zip(strain, stiff, tension, slope, strict=True):
+        t, s = solver_kernel._toe_linear(float(e), float(k), et)
+        assert (t, s) == (t_ref, s_ref), e
