@@ -144,11 +144,13 @@ class FemoralField:
         """
         if rays_per_cast < 1:
             raise ValueError(f"rays_per_cast must be at least 1, got {rays_per_cast}")
-        from meshing.thickness import ray_intersector
+        from meshing.thickness import ray_intersector, release_ray_scene
 
-        # not cached: the field is cast once per geometry, and a cached scene would live
-        # as long as the femoral mesh (the build's own scenes are dropped too)
+        # the build's scene of this mesh when it left one (geometry.neutral_seating casts
+        # on it), else a one-off; dropped after the cast either way, so that no scene lives
+        # as long as the femoral mesh
         caster = ray_intersector(mesh, cache=False)
+        release_ray_scene(mesh)
         v = mesh.vertices
         rho_far = float(np.sqrt(v[:, 1] ** 2 + v[:, 2] ** 2).max()) + 1.0
         x0, x1 = v[:, 0].min(), v[:, 0].max()

@@ -198,7 +198,9 @@ def build_geometry(case) -> Geometry:
         input_axes=input_axes,
     )
     _refuse_deep_seating(case, fem_spec, geometry)
-    _release_ray_scenes(insert.mesh, femoral.mesh)
+    # the femur's own scene (F) stays for the femoral field, which casts on the same mesh
+    # and drops it (FemoralField.from_mesh); the seating reports reuse it until then
+    _release_ray_scenes(insert.mesh)
     return geometry
 
 
@@ -990,11 +992,15 @@ def neutral_seating(geometry: Geometry) -> dict:
 
     m = geometry.insert.mesh
     nodes = geometry.articular_nodes
-    fem = _femur_in_T(geometry.femoral)
     x = m.vertices[nodes]
     drop = float(np.ptp(m.vertices[:, 2])) + 10.0  # start every ray below the insert
     up = np.tile([0.0, 0.0, 1.0], (len(x), 1))
-    _, t = first_hits(fem, x - [0.0, 0.0, drop], up)
+    # cast in F (parallel to T, shifted by origin_T) on the femoral mesh itself: its scene
+    # is the one the femoral field casts on, built once, not a T copy's per call (0.05 s
+    # each); the gaps differ from a cast on the T copy by rounding only (tests/
+    # test_geometry_build.py)
+    origin = np.asarray(geometry.femoral.origin_T, dtype=float)
+    _, t = first_hits(geometry.femoral.mesh, x - [0.0, 0.0, drop] - origin, up)
     gap = t - drop
     cx = 0.5 * (x[:, 0].min() + x[:, 0].max()) if len(x) else 0.0
     out = {}

@@ -47,6 +47,11 @@ def ray_intersector(mesh: TriMesh, *, cache: bool = True):
     return inter
 
 
+def release_ray_scene(mesh: TriMesh) -> None:
+    """Drop the cached ray intersector of ``mesh`` (a later cast builds it again)."""
+    _INTERSECTORS.pop(mesh, None)
+
+
 def first_hits(
     mesh: TriMesh, origins: np.ndarray, directions: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:

@@ -67,3 +67,43 @@ def test_explicit_values_are_kept():
     assert h.orientation is None and h.femoral_report == "given"
     bare = G.Geometry(insert=g.insert, femoral=g.femoral, medial_sign=1, thickness_mm=[1.0])
     assert bare.orientation is None and bare.femoral_report is None
+
+
+def _seating_on_a_T_copy(geometry):
+    """neutral_seating as it was before session 6: the rays cast on a copy of the femur
+    moved into T (a new mesh, and a new scene, per call)."""
+    from meshing.thickness import first_hits
+
+    m = geometry.insert.mesh
+    x = m.vertices[geometry.articular_nodes]
+    drop = float(np.ptp(m.vertices[:, 2])) + 10.0
+    up = np.tile([0.0, 0.0, 1.0], (len(x), 1))
+    _, t = first_hits(G._femur_in_T(geometry.femoral), x - [0.0, 0.0, drop], up)
+    return t - drop
+
+
+@pytest.mark.parametrize("shift", [(0.0, 0.0, 0.0), (153.0, -87.0, 412.0)])
+def test_seating_cast_in_F_equals_the_cast_on_a_T_copy(coarse_geometry, shift):
+    """The femur placed far from T's origin (as an imported pair in scanner coordinates
+    can be) still gives the same gaps: only rounding differs."""
+    import dataclasses
+
+    from meshing.surface import TriMesh
+
+    g = coarse_geometry
+    if any(shift):
+        ins = g.insert
+        moved = TriMesh(vertices=ins.mesh.vertices + shift, faces=ins.mesh.faces)
+        fem = dataclasses.replace(g.femoral, origin_T=np.asarray(g.femoral.origin_T) + shift)
+        g = dataclasses.replace(
+            g, insert=dataclasses.replace(ins, mesh=moved), femoral=fem, orientation=None
+        )
+    ref = _seating_on_a_T_copy(g)
+    s = G.neutral_seating(g)
+    x = g.insert.mesh.vertices[g.articular_nodes]
+    cx = 0.5 * (x[:, 0].min() + x[:, 0].max())
+    for name, sign in (("medial", g.medial_sign), ("lateral", -g.medial_sign)):
+        side = ((x[:, 0] - cx) * sign > 0) & np.isfinite(ref)
+        assert s[name]["nodes_under_femur"] == int(side.sum()) > 50
+        assert s[name]["min_gap_mm"] == pytest.approx(float(ref[side].min()), abs=1e-9)
+    assert s["medial"]["penetration_mm"] < 0.01
