@@ -244,21 +244,26 @@ def _atan2_rough(y, x):
     return r
 
 
-#: The loaded nodes' table of ``_contact`` (``_select`` writes it, ``_terms`` and the
-#: sums read it): chunks of CHUNK_NODES nodes, each CHUNK_ROWS rows of CHUNK_NODES values,
-#: flat, so that every access of a chunk is at a constant offset from one pointer (LLVM
-#: vectorises ``_terms`` then; rows of separate arrays need more runtime alias checks than
-#: it makes). Rows 0-12 the inputs: depth, p A, dp/dd A, the femoral normal's source
-#: (grad g, or the fixed normal), its flag (1.0 fixed), the node's normal and position;
-#: rows 13-63 the terms (``_terms``).
+#: The loaded nodes' table of ``_contact``, flat: first one work chunk of CHUNK_ROWS rows
+#: of CHUNK_NODES values, then the inputs of every chunk of CHUNK_NODES loaded nodes
+#: (CHUNK_IN_ROWS rows each; ``_select`` writes them). A chunk's inputs are copied into
+#: the work chunk's first rows, ``_terms`` writes its terms in the other rows and the sums
+#: read them while they are in the cache (a table of every chunk's terms, 0.6 MB at 40k
+#: nodes, made the passes memory-bound). Every access of the work chunk is at a constant
+#: offset from one pointer, so that LLVM vectorises ``_terms`` (rows of separate arrays
+#: need more runtime alias checks than it makes). Rows 0-12 the inputs: depth, p A,
+#: dp/dd A, the femoral normal's source (grad g, or the fixed normal), its flag (1.0
+#: fixed), the node's normal and position; rows 13-63 the terms (``_terms``).
 CHUNK_NODES = 64
 CHUNK_ROWS = 64
+CHUNK_IN_ROWS = 13
 CHUNK = CHUNK_NODES * CHUNK_ROWS
+CHUNK_IN = CHUNK_NODES * CHUNK_IN_ROWS
 
 
 def _table_size(k: int) -> int:
     """Length of the table for up to k loaded nodes."""
-    return -(-k // CHUNK_NODES) * CHUNK
+    return CHUNK + -(-k // CHUNK_NODES) * CHUNK_IN
 
 
 @_njit
@@ -304,7 +309,7 @@ def _select(
         dp_dd[i] = dp
         if not pr > 0.0:
             continue
-        o = (nc // CN) * CHUNK + nc % CN  # node nc's column of the table
+        o = CHUNK + (nc // CN) * CHUNK_IN + nc % CN  # node nc's column of the inputs
         t[o] = d
         t[o + 1 * CN] = pr * area[i]
         t[o + 2 * CN] = dp * area[i]
@@ -326,9 +331,10 @@ def _select(
 
 
 @_njit_vec
-def _terms(table, nc, rot, org, slip_map, org0, mu, eps):
-    """The loaded nodes' terms of the sums (vectorised: no branches but selects): t the
-    table (``_table``) of ``_select``'s inputs, out rows (13 + r) 0-5 force and moment
+def _terms(t, m, rot, org, slip_map, org0, mu, eps):
+    """The terms of the sums of m <= CHUNK_NODES loaded nodes (vectorised: no branches but
+    selects): t the work chunk (``_table_size``) with their inputs, out rows (13 + r) 0-5
+    force and moment
     (N, N mm), 6-11 w = dp A e (and its moment), 12-17
     the penetration Jacobian j (the normal stiffness is sum w j^T), 18-50 the friction
     stiffness's entries before diag(A, A) (``_contact``), when mu > 0. Each node's
@@ -345,135 +351,131 @@ def _terms(table, nc, rot, org, slip_map, org0, mu, eps):
     p0, p1, p2 = org0[0], org0[1], org0[2]
     friction = mu > 0.0
     CN = CHUNK_NODES
-    for ch in range(0, nc, CN):
-        # the chunk as a view: indices from 0 that LLVM sees are never negative (numba's
-        # wraparound of negative indices would make the addresses unanalysable)
-        t = table[(ch // CN) * CHUNK : (ch // CN + 1) * CHUNK]
-        for o in range(min(CN, nc - ch)):
-            d = t[o]
-            pa = t[o + 1 * CN]
-            qa = t[o + 2 * CN]
-            g0, g1, g2 = t[o + 3 * CN], t[o + 4 * CN], t[o + 5 * CN]
-            # the femoral surface's unit normal in T (R grad g / |grad g|), or the fixed one
-            gn = math.sqrt(g0 * g0 + g1 * g1 + g2 * g2)
-            h0 = g0 / gn
-            h1 = g1 / gn
-            h2 = g2 / gn
-            fix = t[o + 6 * CN] != 0.0
-            v0 = g0 if fix else R00 * h0 + R01 * h1 + R02 * h2
-            v1 = g1 if fix else R10 * h0 + R11 * h1 + R12 * h2
-            v2 = g2 if fix else R20 * h0 + R21 * h1 + R22 * h2
-            n0, n1, n2 = t[o + 7 * CN], t[o + 8 * CN], t[o + 9 * CN]
-            x0, x1, x2 = t[o + 10 * CN], t[o + 11 * CN], t[o + 12 * CN]
-            r0, r1, r2 = x0 - o0, x1 - o1, x2 - o2
-            # penetration Jacobian (6,): [nu, (c - o) x nu] / -(nu . n), c the contact point
-            c0, c1, c2 = x0 - d * n0 - o0, x1 - d * n1 - o1, x2 - d * n2 - o2
-            nun = v0 * n0 + v1 * n1 + v2 * n2
-            nun = nun if nun < -0.2 else -1.0
-            sc = -1.0 / nun
-            t[o + 25 * CN] = v0 * sc
-            t[o + 26 * CN] = v1 * sc
-            t[o + 27 * CN] = v2 * sc
-            t[o + 28 * CN] = (c1 * v2 - c2 * v1) * sc
-            t[o + 29 * CN] = (c2 * v0 - c0 * v2) * sc
-            t[o + 30 * CN] = (c0 * v1 - c1 * v0) * sc
-            e0, e1, e2 = n0, n1, n2
-            if friction:
-                # the previous-step lever r' = A r and the tangential slip x - (r' + o0)
-                q0 = r0 * S00 + r1 * S10 + r2 * S20
-                q1 = r0 * S01 + r1 * S11 + r2 * S21
-                q2 = r0 * S02 + r1 * S12 + r2 * S22
-                y0 = x0 - (q0 + p0)
-                y1 = x1 - (q1 + p1)
-                y2 = x2 - (q2 + p2)
-                yn = y0 * n0 + y1 * n1 + y2 * n2
-                y0 = y0 - yn * n0
-                y1 = y1 - yn * n1
-                y2 = y2 - yn * n2
-                size = math.sqrt(y0 * y0 + y1 * y1 + y2 * y2 + eps * eps)
-                u0, u1, u2 = y0 / size, y1 / size, y2 / size
-                e0 = e0 - mu * u0
-                e1 = e1 - mu * u1
-                e2 = e2 - mu * u2
-                c = -mu * pa / size
-                # rows of M = [D; [r]x D], D = I - n n^T - u u^T, ([r]x D)[a, b] = (r x D[:, b])_a
-                d00 = 1.0 - n0 * n0 - u0 * u0
-                d11 = 1.0 - n1 * n1 - u1 * u1
-                d22 = 1.0 - n2 * n2 - u2 * u2
-                d01 = -n0 * n1 - u0 * u1
-                d02 = -n0 * n2 - u0 * u2
-                d12 = -n1 * n2 - u1 * u2
-                m30, m31, m32 = r1 * d02 - r2 * d01, r1 * d12 - r2 * d11, r1 * d22 - r2 * d12
-                m40, m41, m42 = r2 * d00 - r0 * d02, r2 * d01 - r0 * d12, r2 * d02 - r0 * d22
-                m50, m51, m52 = r0 * d01 - r1 * d00, r0 * d11 - r1 * d01, r0 * d12 - r1 * d02
-                # row a of M [I, -[r']x] is [M_a, r' x M_a]; D's block is symmetric, so
-                # entries (1, 0), (2, 0), (2, 1) are (0, 1), (0, 2), (1, 2): not stored
-                t[o + 31 * CN] = c * d00
-                t[o + 32 * CN] = c * d01
-                t[o + 33 * CN] = c * d02
-                t[o + 34 * CN] = c * (q1 * d02 - q2 * d01)
-                t[o + 35 * CN] = c * (q2 * d00 - q0 * d02)
-                t[o + 36 * CN] = c * (q0 * d01 - q1 * d00)
-                t[o + 37 * CN] = c * d11
-                t[o + 38 * CN] = c * d12
-                t[o + 39 * CN] = c * (q1 * d12 - q2 * d11)
-                t[o + 40 * CN] = c * (q2 * d01 - q0 * d12)
-                t[o + 41 * CN] = c * (q0 * d11 - q1 * d01)
-                t[o + 42 * CN] = c * d22
-                t[o + 43 * CN] = c * (q1 * d22 - q2 * d12)
-                t[o + 44 * CN] = c * (q2 * d02 - q0 * d22)
-                t[o + 45 * CN] = c * (q0 * d12 - q1 * d02)
-                t[o + 46 * CN] = c * m30
-                t[o + 47 * CN] = c * m31
-                t[o + 48 * CN] = c * m32
-                t[o + 49 * CN] = c * (q1 * m32 - q2 * m31)
-                t[o + 50 * CN] = c * (q2 * m30 - q0 * m32)
-                t[o + 51 * CN] = c * (q0 * m31 - q1 * m30)
-                t[o + 52 * CN] = c * m40
-                t[o + 53 * CN] = c * m41
-                t[o + 54 * CN] = c * m42
-                t[o + 55 * CN] = c * (q1 * m42 - q2 * m41)
-                t[o + 56 * CN] = c * (q2 * m40 - q0 * m42)
-                t[o + 57 * CN] = c * (q0 * m41 - q1 * m40)
-                t[o + 58 * CN] = c * m50
-                t[o + 59 * CN] = c * m51
-                t[o + 60 * CN] = c * m52
-                t[o + 61 * CN] = c * (q1 * m52 - q2 * m51)
-                t[o + 62 * CN] = c * (q2 * m50 - q0 * m52)
-                t[o + 63 * CN] = c * (q0 * m51 - q1 * m50)
-            l0, l1, l2 = pa * e0, pa * e1, pa * e2
-            t[o + 13 * CN] = l0
-            t[o + 14 * CN] = l1
-            t[o + 15 * CN] = l2
-            t[o + 16 * CN] = r1 * l2 - r2 * l1
-            t[o + 17 * CN] = r2 * l0 - r0 * l2
-            t[o + 18 * CN] = r0 * l1 - r1 * l0
-            w0, w1, w2 = qa * e0, qa * e1, qa * e2
-            t[o + 19 * CN] = w0
-            t[o + 20 * CN] = w1
-            t[o + 21 * CN] = w2
-            t[o + 22 * CN] = r1 * w2 - r2 * w1
-            t[o + 23 * CN] = r2 * w0 - r0 * w2
-            t[o + 24 * CN] = r0 * w1 - r1 * w0
+    # indices from 0 that LLVM sees are never negative (numba's wraparound of negative
+    # indices would make the addresses unanalysable)
+    for o in range(m):
+        d = t[o]
+        pa = t[o + 1 * CN]
+        qa = t[o + 2 * CN]
+        g0, g1, g2 = t[o + 3 * CN], t[o + 4 * CN], t[o + 5 * CN]
+        # the femoral surface's unit normal in T (R grad g / |grad g|), or the fixed one
+        gn = math.sqrt(g0 * g0 + g1 * g1 + g2 * g2)
+        h0 = g0 / gn
+        h1 = g1 / gn
+        h2 = g2 / gn
+        fix = t[o + 6 * CN] != 0.0
+        v0 = g0 if fix else R00 * h0 + R01 * h1 + R02 * h2
+        v1 = g1 if fix else R10 * h0 + R11 * h1 + R12 * h2
+        v2 = g2 if fix else R20 * h0 + R21 * h1 + R22 * h2
+        n0, n1, n2 = t[o + 7 * CN], t[o + 8 * CN], t[o + 9 * CN]
+        x0, x1, x2 = t[o + 10 * CN], t[o + 11 * CN], t[o + 12 * CN]
+        r0, r1, r2 = x0 - o0, x1 - o1, x2 - o2
+        # penetration Jacobian (6,): [nu, (c - o) x nu] / -(nu . n), c the contact point
+        c0, c1, c2 = x0 - d * n0 - o0, x1 - d * n1 - o1, x2 - d * n2 - o2
+        nun = v0 * n0 + v1 * n1 + v2 * n2
+        nun = nun if nun < -0.2 else -1.0
+        sc = -1.0 / nun
+        t[o + 25 * CN] = v0 * sc
+        t[o + 26 * CN] = v1 * sc
+        t[o + 27 * CN] = v2 * sc
+        t[o + 28 * CN] = (c1 * v2 - c2 * v1) * sc
+        t[o + 29 * CN] = (c2 * v0 - c0 * v2) * sc
+        t[o + 30 * CN] = (c0 * v1 - c1 * v0) * sc
+        e0, e1, e2 = n0, n1, n2
+        if friction:
+            # the previous-step lever r' = A r and the tangential slip x - (r' + o0)
+            q0 = r0 * S00 + r1 * S10 + r2 * S20
+            q1 = r0 * S01 + r1 * S11 + r2 * S21
+            q2 = r0 * S02 + r1 * S12 + r2 * S22
+            y0 = x0 - (q0 + p0)
+            y1 = x1 - (q1 + p1)
+            y2 = x2 - (q2 + p2)
+            yn = y0 * n0 + y1 * n1 + y2 * n2
+            y0 = y0 - yn * n0
+            y1 = y1 - yn * n1
+            y2 = y2 - yn * n2
+            size = math.sqrt(y0 * y0 + y1 * y1 + y2 * y2 + eps * eps)
+            u0, u1, u2 = y0 / size, y1 / size, y2 / size
+            e0 = e0 - mu * u0
+            e1 = e1 - mu * u1
+            e2 = e2 - mu * u2
+            c = -mu * pa / size
+            # rows of M = [D; [r]x D], D = I - n n^T - u u^T, ([r]x D)[a, b] = (r x D[:, b])_a
+            d00 = 1.0 - n0 * n0 - u0 * u0
+            d11 = 1.0 - n1 * n1 - u1 * u1
+            d22 = 1.0 - n2 * n2 - u2 * u2
+            d01 = -n0 * n1 - u0 * u1
+            d02 = -n0 * n2 - u0 * u2
+            d12 = -n1 * n2 - u1 * u2
+            m30, m31, m32 = r1 * d02 - r2 * d01, r1 * d12 - r2 * d11, r1 * d22 - r2 * d12
+            m40, m41, m42 = r2 * d00 - r0 * d02, r2 * d01 - r0 * d12, r2 * d02 - r0 * d22
+            m50, m51, m52 = r0 * d01 - r1 * d00, r0 * d11 - r1 * d01, r0 * d12 - r1 * d02
+            # row a of M [I, -[r']x] is [M_a, r' x M_a]; D's block is symmetric, so
+            # entries (1, 0), (2, 0), (2, 1) are (0, 1), (0, 2), (1, 2): not stored
+            t[o + 31 * CN] = c * d00
+            t[o + 32 * CN] = c * d01
+            t[o + 33 * CN] = c * d02
+            t[o + 34 * CN] = c * (q1 * d02 - q2 * d01)
+            t[o + 35 * CN] = c * (q2 * d00 - q0 * d02)
+            t[o + 36 * CN] = c * (q0 * d01 - q1 * d00)
+            t[o + 37 * CN] = c * d11
+            t[o + 38 * CN] = c * d12
+            t[o + 39 * CN] = c * (q1 * d12 - q2 * d11)
+            t[o + 40 * CN] = c * (q2 * d01 - q0 * d12)
+            t[o + 41 * CN] = c * (q0 * d11 - q1 * d01)
+            t[o + 42 * CN] = c * d22
+            t[o + 43 * CN] = c * (q1 * d22 - q2 * d12)
+            t[o + 44 * CN] = c * (q2 * d02 - q0 * d22)
+            t[o + 45 * CN] = c * (q0 * d12 - q1 * d02)
+            t[o + 46 * CN] = c * m30
+            t[o + 47 * CN] = c * m31
+            t[o + 48 * CN] = c * m32
+            t[o + 49 * CN] = c * (q1 * m32 - q2 * m31)
+            t[o + 50 * CN] = c * (q2 * m30 - q0 * m32)
+            t[o + 51 * CN] = c * (q0 * m31 - q1 * m30)
+            t[o + 52 * CN] = c * m40
+            t[o + 53 * CN] = c * m41
+            t[o + 54 * CN] = c * m42
+            t[o + 55 * CN] = c * (q1 * m42 - q2 * m41)
+            t[o + 56 * CN] = c * (q2 * m40 - q0 * m42)
+            t[o + 57 * CN] = c * (q0 * m41 - q1 * m40)
+            t[o + 58 * CN] = c * m50
+            t[o + 59 * CN] = c * m51
+            t[o + 60 * CN] = c * m52
+            t[o + 61 * CN] = c * (q1 * m52 - q2 * m51)
+            t[o + 62 * CN] = c * (q2 * m50 - q0 * m52)
+            t[o + 63 * CN] = c * (q0 * m51 - q1 * m50)
+        l0, l1, l2 = pa * e0, pa * e1, pa * e2
+        t[o + 13 * CN] = l0
+        t[o + 14 * CN] = l1
+        t[o + 15 * CN] = l2
+        t[o + 16 * CN] = r1 * l2 - r2 * l1
+        t[o + 17 * CN] = r2 * l0 - r0 * l2
+        t[o + 18 * CN] = r0 * l1 - r1 * l0
+        w0, w1, w2 = qa * e0, qa * e1, qa * e2
+        t[o + 19 * CN] = w0
+        t[o + 20 * CN] = w1
+        t[o + 21 * CN] = w2
+        t[o + 22 * CN] = r1 * w2 - r2 * w1
+        t[o + 23 * CN] = r2 * w0 - r0 * w2
+        t[o + 24 * CN] = r0 * w1 - r1 * w0
 
 
 @_njit
-def _sum_rows(table, nc, r, out, o):
-    """out[o + m] = the sum over nodes 0..nc-1 of the table's out row r + m, in node
-    order, m < 6 (six independent running sums: the adds overlap, each sum's order is the
-    node order)."""
-    a0 = a1 = a2 = a3 = a4 = a5 = 0.0
+def _sum_rows(work, m, r, out, o):
+    """out[o + j] += the work chunk's out row r + j over its m nodes, in node order, j < 6
+    (six independent running sums: the adds overlap, each sum's order is the node order;
+    the chunks in turn continue the sums)."""
+    a0, a1, a2, a3, a4, a5 = out[o], out[o + 1], out[o + 2], out[o + 3], out[o + 4], out[o + 5]
     CN = CHUNK_NODES
-    for ch in range(0, nc, CN):
-        base = (ch // CN) * CHUNK + (13 + r) * CN
-        t = table[base : base + 6 * CN]
-        for i in range(min(CN, nc - ch)):
-            a0 += t[i]
-            a1 += t[i + CN]
-            a2 += t[i + 2 * CN]
-            a3 += t[i + 3 * CN]
-            a4 += t[i + 4 * CN]
-            a5 += t[i + 5 * CN]
+    t = work[(13 + r) * CN : (19 + r) * CN]
+    for i in range(m):
+        a0 += t[i]
+        a1 += t[i + CN]
+        a2 += t[i + 2 * CN]
+        a3 += t[i + 3 * CN]
+        a4 += t[i + 4 * CN]
+        a5 += t[i + 5 * CN]
     out[o] = a0
     out[o + 1] = a1
     out[o + 2] = a2
@@ -483,29 +485,67 @@ def _sum_rows(table, nc, r, out, o):
 
 
 @_njit
-def _sum_products(table, nc, a, out, o):
-    """out[o + b] = the sum over nodes, in node order, of w_a j_b (the table's out rows
-    6 + a and 12 + b), b < 6: row a of the normal stiffness."""
-    a0 = a1 = a2 = a3 = a4 = a5 = 0.0
+def _sum_rows2(work, m, r1, r2, out1, o1, out2, o2):
+    """``_sum_rows`` of the out rows r1.. into out1[o1..] and of r2.. into out2[o2..] in one
+    loop (twelve independent running sums: fewer loops, more adds in flight)."""
+    a0, a1, a2 = out1[o1], out1[o1 + 1], out1[o1 + 2]
+    a3, a4, a5 = out1[o1 + 3], out1[o1 + 4], out1[o1 + 5]
+    b0, b1, b2 = out2[o2], out2[o2 + 1], out2[o2 + 2]
+    b3, b4, b5 = out2[o2 + 3], out2[o2 + 4], out2[o2 + 5]
     CN = CHUNK_NODES
-    for ch in range(0, nc, CN):
-        base = (ch // CN) * CHUNK + 25 * CN
-        t = table[base : base + 6 * CN]
-        w_a = table[base + (a - 6) * CN : base + (a - 5) * CN]
-        for i in range(min(CN, nc - ch)):
-            w = w_a[i]
-            a0 += w * t[i]
-            a1 += w * t[i + CN]
-            a2 += w * t[i + 2 * CN]
-            a3 += w * t[i + 3 * CN]
-            a4 += w * t[i + 4 * CN]
-            a5 += w * t[i + 5 * CN]
-    out[o] = a0
-    out[o + 1] = a1
-    out[o + 2] = a2
-    out[o + 3] = a3
-    out[o + 4] = a4
-    out[o + 5] = a5
+    t = work[(13 + r1) * CN : (19 + r1) * CN]
+    u = work[(13 + r2) * CN : (19 + r2) * CN]
+    for i in range(m):
+        a0 += t[i]
+        a1 += t[i + CN]
+        a2 += t[i + 2 * CN]
+        a3 += t[i + 3 * CN]
+        a4 += t[i + 4 * CN]
+        a5 += t[i + 5 * CN]
+        b0 += u[i]
+        b1 += u[i + CN]
+        b2 += u[i + 2 * CN]
+        b3 += u[i + 3 * CN]
+        b4 += u[i + 4 * CN]
+        b5 += u[i + 5 * CN]
+    out1[o1], out1[o1 + 1], out1[o1 + 2] = a0, a1, a2
+    out1[o1 + 3], out1[o1 + 4], out1[o1 + 5] = a3, a4, a5
+    out2[o2], out2[o2 + 1], out2[o2 + 2] = b0, b1, b2
+    out2[o2 + 3], out2[o2 + 4], out2[o2 + 5] = b3, b4, b5
+
+
+@_njit
+def _sum_products2(work, m, a, out, o):
+    """out[o + b] and out[o + 6 + b] += the sums over the work chunk's m nodes, in node
+    order, of w_a j_b and w_(a+1) j_b (out rows 6 + a, 7 + a and 12 + b), b < 6: rows a
+    and a + 1 of the normal stiffness (twelve independent running sums)."""
+    a0, a1, a2 = out[o], out[o + 1], out[o + 2]
+    a3, a4, a5 = out[o + 3], out[o + 4], out[o + 5]
+    b0, b1, b2 = out[o + 6], out[o + 7], out[o + 8]
+    b3, b4, b5 = out[o + 9], out[o + 10], out[o + 11]
+    CN = CHUNK_NODES
+    t = work[25 * CN : 31 * CN]
+    w_a = work[(19 + a) * CN : (21 + a) * CN]
+    for i in range(m):
+        w = w_a[i]
+        v = w_a[i + CN]
+        j0, j1, j2 = t[i], t[i + CN], t[i + 2 * CN]
+        j3, j4, j5 = t[i + 3 * CN], t[i + 4 * CN], t[i + 5 * CN]
+        a0 += w * j0
+        a1 += w * j1
+        a2 += w * j2
+        a3 += w * j3
+        a4 += w * j4
+        a5 += w * j5
+        b0 += v * j0
+        b1 += v * j1
+        b2 += v * j2
+        b3 += v * j3
+        b4 += v * j4
+        b5 += v * j5
+    out[o], out[o + 1], out[o + 2], out[o + 3], out[o + 4], out[o + 5] = a0, a1, a2, a3, a4, a5
+    out[o + 6], out[o + 7], out[o + 8] = b0, b1, b2
+    out[o + 9], out[o + 10], out[o + 11] = b3, b4, b5
 
 
 @_njit
@@ -546,11 +586,27 @@ def _contact(
         newton, walled_n, pos, nrm, area, thick, modulus, log_law, fixed, fixed_d, fixed_nu,
         depth, pressure, dp_dd, walled, table,
     )  # fmt: skip
-    _terms(table, nc, rot, org, slip_map, org0, mu, eps)
-    _sum_rows(table, nc, 0, gen, 0)
-    kn = np.empty(36)
-    for a in range(6):
-        _sum_products(table, nc, a, kn, 6 * a)
+    s = np.zeros(33)  # with friction, s[j]: the sum of the terms' row 18 + j
+    tail = np.zeros(6)
+    kn = np.zeros(36)
+    gen[:] = 0.0
+    work = table[:CHUNK]
+    CN = CHUNK_NODES
+    for ch in range(0, nc, CN):
+        m = min(CN, nc - ch)
+        src = table[CHUNK + (ch // CN) * CHUNK_IN : CHUNK + (ch // CN + 1) * CHUNK_IN]
+        for j in range(CHUNK_IN):
+            work[j] = src[j]
+        _terms(work, m, rot, org, slip_map, org0, mu, eps)
+        if mu > 0.0:
+            _sum_rows2(work, m, 0, 18, gen, 0, s, 0)
+            _sum_rows2(work, m, 24, 30, s, 6, s, 12)
+            _sum_rows2(work, m, 36, 42, s, 18, s, 24)
+            _sum_rows(work, m, 45, tail, 0)  # rows 45-50: 48-50 are s[30:33]
+        else:
+            _sum_rows(work, m, 0, gen, 0)
+        for a in range(0, 6, 2):
+            _sum_products2(work, m, a, kn, 6 * a)
     for a in range(6):
         for b in range(6):
             kc[a, b] = kn[6 * a + b]
@@ -564,10 +620,7 @@ def _contact(
     kc[5, 1] += f0
     if mu > 0.0:
         # kf (the friction stiffness before diag(A, A)) from its 33 distinct sums
-        s = np.empty(33)  # s[j]: the sum of the terms' row 18 + j
-        for m in range(5):
-            _sum_rows(table, nc, 18 + 6 * m, s, 6 * m)
-        _sum_rows(table, nc, 45, s, 27)  # rows 45-50 (45-47 again: the same sums)
+        s[30], s[31], s[32] = tail[3], tail[4], tail[5]
         kf = np.empty((6, 6))
         for b in range(6):
             kf[0, b] = s[b]
@@ -805,6 +858,48 @@ def _balls_in_reach(
         local[j, 4] = th
 
 
+#: Bits of the digits of ``_radix_sort`` (256 buckets a pass).
+RADIX_BITS = 8
+
+
+@_njit
+def _radix_sort(a, n):
+    """Sort a (k,) int64, values in [0, n), in place: least-significant-digit radix sort,
+    ceil(log2(n) / RADIX_BITS) stable counting passes of O(k + 256) each.
+
+    ``_band`` fills its output leaf by leaf (the index's spatial order), not in node order:
+    numba's quicksort took 41 µs of a 10k search (824 nodes) and 263 µs at 40k (3,300).
+    """
+    k = a.shape[0]
+    if k < 2:
+        return
+    buckets = 1 << RADIX_BITS
+    mask = buckets - 1
+    tmp = np.empty(k, dtype=np.int64)
+    count = np.empty(buckets, dtype=np.int64)
+    src, dst = a, tmp
+    shift = 0
+    passes = 0
+    while (n - 1) >> shift > 0 or passes == 0:
+        count[:] = 0
+        for i in range(k):
+            count[(src[i] >> shift) & mask] += 1
+        total = 0
+        for b in range(buckets):
+            c = count[b]
+            count[b] = total
+            total += c
+        for i in range(k):
+            d = (src[i] >> shift) & mask
+            dst[count[d]] = src[i]
+            count[d] += 1
+        src, dst = dst, src
+        shift += RADIX_BITS
+        passes += 1
+    if passes % 2 == 1:  # the sorted values are in tmp
+        a[:] = tmp
+
+
 @_njit
 def _band(
     spos,
@@ -947,7 +1042,7 @@ def _band(
     counts[2] = n_blocks
     counts[3] = exact
     found = out[:count]
-    found.sort()
+    _radix_sort(found, spos.shape[0])
     return found
 
 

@@ -26,7 +26,7 @@ from adaptive_wear.simulator import CycleSolver, pose_transform
 
 pytestmark = pytest.mark.skipif(not contact_kernel.AVAILABLE, reason="numba not installed")
 
-_PIECES = ("_select", "_terms", "_sum_rows", "_sum_products", "_contact")
+_PIECES = ("_select", "_terms", "_sum_rows", "_sum_rows2", "_sum_products2", "_contact")
 
 
 @pytest.fixture(scope="module")
