@@ -135,3 +135,22 @@ def test_nodes_far_from_the_femur_add_no_work(coarse):
         np.testing.assert_array_equal(a, b)
         assert np.all(b < n)
         assert c2["nodes_visited"] == c1["nodes_visited"]
+
+
+def test_radix_sort_sorts_like_numpy():
+    # _band's output is sorted by _radix_sort (LSD, 8-bit digits): every pass count from 1
+    # to 3, bucket edges, duplicates, already sorted and reversed inputs
+    rng = np.random.default_rng(8)
+    for n in (1, 2, 255, 256, 257, 65_536, 65_537, 3_000_000):
+        for k in (0, 1, 2, 17, 1000):
+            cases = [
+                rng.integers(0, n, k),
+                np.arange(min(k, n))[::-1],
+                np.sort(rng.integers(0, n, k)),
+            ]
+            cases.append(np.full(k, n - 1))
+            for a in cases:
+                a = np.ascontiguousarray(a, dtype=np.int64)
+                got = a.copy()
+                contact_kernel._radix_sort(got, n)
+                np.testing.assert_array_equal(got, np.sort(a))
