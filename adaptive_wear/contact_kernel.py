@@ -3,12 +3,14 @@
 The reference path (``Foundation.state`` and the numpy sums of ``CycleSolver._evaluate``)
 costs about a hundred small numpy calls per evaluation, whatever the number of nodes: at
 the 1-2k nodes of a contact band the time is call overhead, not arithmetic. This module
-does the same arithmetic node by node in compiled loops; ``loads`` (one evaluation) runs
+does the same arithmetic node by node in compiled loops; ``loads`` (one evaluation) runs,
+in one compiled call (``_evaluate``),
 
 ``_to_femoral`` and ``_newton`` (twice)
     the two Newton iterations along each insert normal on the bilinear radius field (the
     arithmetic of ``FemoralField.evaluate`` and ``Foundation.penetration``), with numpy's
-    vectorised arctan2 between the passes, and a flag for nodes whose cell touches an edge
+    own float64 arctan2 loop between the passes (called from compiled code through
+    ``numpy_atan2``, so its bits are numpy's), and a flag for nodes whose cell touches an edge
     wall. Those few nodes are redone by ``Foundation.penetration`` (its safeguarded root
     search; compiled in ``wall_kernel``, bit-identical to the numpy reference), so they
     are identical. The band's positions and normals in
@@ -17,11 +19,13 @@ does the same arithmetic node by node in compiled loops; ``loads`` (one evaluati
     vectorises the two without gathers, four nodes an instruction, with numba's numpy
     error model (no exception branch); each node's arithmetic is unchanged.
 ``_contact``
-    in one pass, the femoral normals, pressures, the resultant force and moment on the femur
+    the femoral normals, pressures, the resultant force and moment on the femur
     (normal plus regularised Coulomb friction) and their 6 x 6 derivative with respect to a
     rigid motion of the femur (translation, rotation about the femoral origin), in the
     tibial frame: the sums of ``CycleSolver._evaluate`` and ``simulator._friction_stiffness``
-    (with the femur's turn since the previous step) accumulated per node.
+    (with the femur's turn since the previous step) accumulated per node, in node order:
+    a scalar pass per node (``_select``), then the loaded nodes' terms vectorised
+    (``_terms``) and summed chunk by chunk.
 ``band``
     ``Foundation.candidates``: the nodes whose gap is below a margin, searched over a
     spatial index of the nodes (``band_index``: leaves and blocks with bounding balls,
