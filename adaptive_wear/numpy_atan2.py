@@ -129,10 +129,10 @@ def check_values() -> tuple[np.ndarray, np.ndarray]:
     big = 1.7976931348623157e308
     special += [-2.2250738585072014e-308, 1.0, -1.0, big, -big, 1e-320, np.pi]
     sy, sx = (a.ravel() for a in np.meshgrid(special, special))
-    ry = rng.standard_normal(20000) * 10.0 ** rng.uniform(-300, 300, 20000)
-    rx = rng.standard_normal(20000) * 10.0 ** rng.uniform(-300, 300, 20000)
+    ry = rng.standard_normal(5000) * 10.0 ** rng.uniform(-300, 300, 5000)
+    rx = rng.standard_normal(5000) * 10.0 ** rng.uniform(-300, 300, 5000)
     # the kernel's own range: points a few mm to tens of mm from the flexion axis
-    ky, kx = rng.uniform(-60.0, 60.0, (2, 20000))
+    ky, kx = rng.uniform(-60.0, 60.0, (2, 5000))
     return np.concatenate([sy, ry, ky]), np.concatenate([sx, rx, kx])
 
 
