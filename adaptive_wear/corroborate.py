@@ -951,17 +951,31 @@ def _run_pinned(jobs, todo, geometry, n_workers, finished, cost=None):
     each worker given its next case by :func:`next_case` (a shared pool cannot say which
     worker takes a case: both workers built most of the library's 4 geometries). Plain
     processes and pipes: every worker is forked before the parent starts any thread.
-    cost : {case: relative cost}; given, a free worker builds a geometry another worker
-    holds only when :func:`worth_sharing` says it ends the study sooner, else it waits
-    (and gets a case when every worker is free again).
+    cost : {case: relative cost}; given, a free worker first takes the longest case of a
+    geometry nobody holds (the builds come first, the study ends with short cases), and
+    builds a geometry another worker holds only when :func:`worth_sharing` says it ends
+    the study sooner, else it waits (and gets a case when every worker is free again).
     Returns the thread importing the figures' modules (started once the workers exist)."""
     import multiprocessing
+    import threading
     from multiprocessing.connection import wait
 
-    # imported before the workers fork: they inherit the modules instead of each
-    # importing them again
-    import adaptive_wear.run  # noqa: F401
-    from adaptive_wear.sweep import CACHE_SIZE, START_METHOD, _warm_imports
+    from adaptive_wear.sweep import CACHE_SIZE, START_METHOD, _warm_imports, preload_kernels
+
+    # numba's cached kernels loaded before the workers fork, so that they inherit them
+    # (each worker's first cycle loaded them again: 0.5-1.4 s): those of the modules
+    # imported so far (the contact kernels, through the case) in a thread while the cycle's
+    # modules are imported here (numba's loading is mostly LLVM's linking, without the
+    # GIL), then the rest; the thread ends before the fork
+    loader = threading.Thread(target=preload_kernels, name="corroborate-preload", daemon=True)
+    loader.start()
+    try:
+        # imported before the workers fork: they inherit the modules instead of each
+        # importing them again
+        import adaptive_wear.run  # noqa: F401
+    finally:
+        loader.join()
+    preload_kernels()
 
     ctx = multiprocessing.get_context(START_METHOD)
     remaining = list(todo)
@@ -976,6 +990,11 @@ def _run_pinned(jobs, todo, geometry, n_workers, finished, cost=None):
             return
         others = {g for v in range(n_workers) if v != w for g in held[v]}
         i = next_case(remaining, geometry, held[w], others)
+        if cost is not None:
+            # builds first: a geometry nobody holds is built now, not at the end, where
+            # its build (0.7-1.4 s) would be the study's last seconds on one core
+            new = [j for j in remaining if geometry[j] not in others | set(held[w])]
+            i = new[0] if new else i
         holders = sum(geometry[i] in held[v] for v in range(n_workers) if v != w)
         if (
             cost is not None

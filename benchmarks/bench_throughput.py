@@ -8,9 +8,9 @@ commit with the files of the throughput work (``THROUGHPUT_FILES``) taken from
 ``--baseline``, so the comparison isolates this work from the cycle's own speed-ups
 (``8a9f35d``: before the second throughput session; ``d99eda1``: before the first, which
 knows only sweep.py, corroborate.py and run.py: give ``--files 3``; ``ddc6cac``: before
-the third). Each tree first runs a 2-sample sweep and a one-case corroborate of a
-virtual-ligament case that compile its numba kernels into the tree's cache (not timed).
-Then, one fresh process per figure:
+the third; ``7822100``: before the fourth, session 6). Each tree first runs a 2-sample
+sweep and a one-case corroborate of a virtual-ligament case that compile its numba
+kernels into the tree's cache (not timed). Then, one fresh process per figure:
 
 - ``sweep`` of the demo, ``--samples`` single-cycle samples (friction and load offset
   varied, seed 0), 1 and 2 workers: wall time of the whole command (interpreter start,
@@ -53,6 +53,8 @@ THROUGHPUT_FILES = (
     "adaptive_wear/cli.py",
     "adaptive_wear/commands.py",
     "adaptive_wear/api.py",
+    # fourth (issue 15, session 6): CSVs without pandas
+    "adaptive_wear/writers/tables.py",
 )
 VARY = [
     "--vary",

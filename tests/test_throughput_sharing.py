@@ -52,7 +52,10 @@ def _fake_run_case(path, out, laws, long_term, case_plots=False, case_meshes=Fal
         Path(out, "died").write_text("once")
         os._exit(3)
     time.sleep(seconds)
-    return co.CaseResult(case=name, path=path, status="ok", runtime_s=seconds, measured=1.0)
+    # the worker's pid where the test can read it (a fake result: no material is fitted)
+    return co.CaseResult(
+        case=name, path=path, status="ok", runtime_s=seconds, material=str(os.getpid())
+    )
 
 
 @pytest.mark.skipif(sweep.START_METHOD != "fork", reason="the fake workers need fork")
@@ -75,3 +78,8 @@ def test_every_case_runs_once_with_the_rule(monkeypatch, tmp_path, names):
     assert sorted(got) == list(range(len(names)))
     for i, n in enumerate(names):
         assert got[i].ok == (n != "dies"), (n, got[i].status)
+    if "dies" not in names:
+        # builds first (a, b, c), then A's four short cases stay with its worker: a second
+        # build of A (0.2 s) would take longer than they do (0.08 s)
+        builds = {(got[i].material, geometry[i]) for i in got}
+        assert sorted(g for _, g in builds) == ["a", "b", "c"], builds

@@ -581,11 +581,29 @@ def _part_mask(shape, cells, parts, part: int, dpi: float) -> np.ndarray:
     return mask
 
 
+def _row_split(mask: np.ndarray) -> int | None:
+    """r when the (h, w) mask is exactly the whole rows [r:], else None."""
+    rows = mask[:, 0]
+    r = int(np.argmax(rows)) if rows.any() else mask.shape[0]
+    if rows[:r].any() or not rows[r:].all() or not (mask == rows[:, None]).all():
+        return None
+    return r
+
+
 def _child_part(conn, panels, title, quantity, dpi) -> None:
+    """Render part 1 and send it: when it is the rows [r:] of the figure (the layout's
+    whole rows), only those rows, with whether every pixel above them is the figure's
+    background (checked here, while the parent renders its part); else every pixel."""
     try:
-        fig, _, _ = _panels_figure(panels, title, quantity, part=1)
+        fig, parts, cells = _panels_figure(panels, title, quantity, part=1)
         rgba = _render(fig, dpi)
-        conn.send((rgba.shape, rgba.tobytes()))
+        r = _row_split(_part_mask(rgba.shape, cells, parts, 1, dpi))
+        if r is None or r == 0:
+            conn.send(("full", rgba.shape, rgba.tobytes()))
+        else:
+            background = rgba[0, 0]
+            clean = bool((rgba[:r] == background).all())
+            conn.send(("rows", rgba.shape, r, clean, background.tobytes(), rgba[r:].tobytes()))
     except BaseException:  # noqa: BLE001 - the parent draws the whole figure itself
         conn.send(None)
     finally:
@@ -625,16 +643,31 @@ def _save_panels_split(path: Path, *, panels, title, quantity, dpi) -> Path:
         recv.close()
         child.join()
     joined = None
-    if got is not None and tuple(got[0]) == mine.shape:
-        other = np.frombuffer(got[1], dtype=np.uint8).reshape(mine.shape)
+    background = mine[0, 0]  # the figure's face: no text reaches a corner
+    if got is not None and tuple(got[1]) == mine.shape:
         own = _part_mask(mine.shape, cells, parts, 0, dpi)
-        background = mine[0, 0]  # the figure's face: no text reaches a corner
-        if (
-            (mine[~own] == background).all()
-            and (other[own] == background).all()
-            and (other[0, 0] == background).all()
-        ):
-            joined = np.where(own[..., None], mine, other)
+        if got[0] == "rows":
+            # the parts are whole rows (the usual case): the child checked its rows above
+            # r; only its rows below r came through the pipe, and they replace this part's
+            # background there (slices, no full-size masks: this join is on the critical
+            # path, after both parts rendered)
+            _, _, r, clean, child_background, tail = got
+            if (
+                clean
+                and child_background == background.tobytes()
+                and _row_split(~own) == r
+                and (mine[r:] == background).all()
+            ):
+                mine[r:] = np.frombuffer(tail, dtype=np.uint8).reshape(mine[r:].shape)
+                joined = mine
+        else:
+            other = np.frombuffer(got[2], dtype=np.uint8).reshape(mine.shape)
+            if (
+                (mine[~own] == background).all()
+                and (other[own] == background).all()
+                and (other[0, 0] == background).all()
+            ):
+                joined = np.where(own[..., None], mine, other)
     if joined is None:  # drawn whole: the parts overlapped, or the child failed
         fig, _, _ = _panels_figure(panels, title, quantity)
         return _save(fig, path, dpi)
