@@ -666,12 +666,16 @@ def preload_kernels() -> int:
         from numba.core.registry import CPUDispatcher
     except Exception:  # noqa: BLE001 - no numba: the numpy path needs nothing loaded
         return 0
+    modules = [
+        m
+        for name, m in list(sys.modules.items())
+        if m is not None and name.startswith(("adaptive_wear", "meshing"))
+    ]
+    called = _names_called_from_python(modules, CPUDispatcher)
     loaded, seen = 0, set()
-    for name, module in list(sys.modules.items()):
-        if module is None or not name.startswith(("adaptive_wear", "meshing")):
-            continue
-        for obj in list(vars(module).values()):
-            if not isinstance(obj, CPUDispatcher) or id(obj) in seen:
+    for module in modules:
+        for key, obj in list(vars(module).items()):
+            if not isinstance(obj, CPUDispatcher) or id(obj) in seen or key not in called:
                 continue
             seen.add(id(obj))
             try:
@@ -686,6 +690,38 @@ def preload_kernels() -> int:
             except Exception:  # noqa: BLE001 - the first call loads it as before
                 continue
     return loaded
+
+
+def _names_called_from_python(modules, dispatcher_type) -> set[str]:
+    """Names the Python code of ``modules`` refers to (the names of its functions' and
+    methods' code objects, nested ones included). A kernel called only from other
+    kernels is compiled into them and loaded with them, never on its own: its name
+    appears only in kernel code, so :func:`preload_kernels` leaves it alone."""
+    import types
+
+    names: set[str] = set()
+    stack = []
+    for module in modules:
+        for obj in list(vars(module).values()):
+            if isinstance(obj, dispatcher_type):
+                continue
+            if isinstance(obj, type) and obj.__module__ == module.__name__:
+                stack.extend(v for v in vars(obj).values() if not isinstance(v, dispatcher_type))
+            else:
+                stack.append(obj)
+    while stack:
+        obj = stack.pop()
+        if isinstance(obj, (staticmethod, classmethod)):
+            obj = obj.__func__
+        elif isinstance(obj, property):
+            stack.extend(f for f in (obj.fget, obj.fset, obj.fdel) if f is not None)
+            continue
+        code = getattr(obj, "__code__", None) if not isinstance(obj, types.CodeType) else obj
+        if not isinstance(code, types.CodeType):
+            continue
+        names.update(code.co_names)
+        stack.extend(c for c in code.co_consts if isinstance(c, types.CodeType))
+    return names
 
 
 def _prepare(case: Case, task: dict | None) -> None:
