@@ -957,25 +957,14 @@ def _run_pinned(jobs, todo, geometry, n_workers, finished, cost=None):
     the study sooner, else it waits (and gets a case when every worker is free again).
     Returns the thread importing the figures' modules (started once the workers exist)."""
     import multiprocessing
-    import threading
     from multiprocessing.connection import wait
 
-    from adaptive_wear.sweep import CACHE_SIZE, START_METHOD, _warm_imports, preload_kernels
-
-    # numba's cached kernels loaded before the workers fork, so that they inherit them
-    # (each worker's first cycle loaded them again: 0.5-1.4 s): those of the modules
-    # imported so far (the contact kernels, through the case) in a thread while the cycle's
-    # modules are imported here (numba's loading is mostly LLVM's linking, without the
-    # GIL), then the rest; the thread ends before the fork
-    loader = threading.Thread(target=preload_kernels, name="corroborate-preload", daemon=True)
-    loader.start()
-    try:
-        # imported before the workers fork: they inherit the modules instead of each
-        # importing them again
-        import adaptive_wear.run  # noqa: F401
-    finally:
-        loader.join()
-    preload_kernels()
+    # imported before the workers fork: they inherit the modules instead of each
+    # importing them again. numba's cached kernels are not loaded here (measured: 1.5 CPU s
+    # in this process before the fork, on one core, against 0.9 s saved in each worker's
+    # first cycle, in parallel on two)
+    import adaptive_wear.run  # noqa: F401
+    from adaptive_wear.sweep import CACHE_SIZE, START_METHOD, _warm_imports
 
     ctx = multiprocessing.get_context(START_METHOD)
     remaining = list(todo)
