@@ -1176,8 +1176,17 @@ def _run_sweep(plan, out, executor, scheduler, t0, *, workers, resume, retry_fai
                 _prepare(case, tasks[0])
             if n_workers == 1:
                 _run_inprocess(tasks, case, on_record)
-            elif tasks and shared and PARENT_COMPUTES:
-                _run_shared(tasks, case, n_workers, on_record, started=started)
+            elif tasks and shared:
+                # the first sample here, before the fork: the tables the kernels build on
+                # the field at their first call are then inherited, one copy in memory
+                # for all processes (each building its own cost 10 % a sample, measured)
+                _run_inprocess(tasks[:1], case, on_record)
+                rest = tasks[1:]
+                if rest and PARENT_COMPUTES:
+                    _run_shared(rest, case, min(n_workers, len(rest) + 1), on_record,
+                                started=started)  # fmt: skip
+                elif rest:
+                    _run_pool(rest, case, min(n_workers, len(rest)), on_record, started=started)
             elif tasks:
                 _run_pool(tasks, case, n_workers, on_record, started=started)
     finally:
