@@ -146,3 +146,27 @@ def test_writing_plain_tables_does_not_import_pandas(tmp_path):
     )
     subprocess.run([sys.executable, "-c", code], check=True)
     assert (tmp_path / "a.csv").read_text() == "a,b\n1.5,x\n"
+
+
+def test_report_cells_are_the_escaped_ones():
+    """report.html's table cells skip html.escape for numbers: the same text as before."""
+    import html
+
+    from adaptive_wear.writers import report
+
+    def old_cell(text):
+        try:
+            f = float(text)
+        except ValueError:
+            return html.escape(str(text), quote=True)
+        if text.strip().lstrip("+-").isdigit():
+            return html.escape(str(text), quote=True)
+        return html.escape(report._num(f), quote=True)
+
+    rng = np.random.default_rng(3)
+    texts = [" 12 ", "+7", "-0", "1_000", "nan", "-inf", "inf", "1e400", "0x1", "a<b", "&",
+             '"q"', "'", "", " ", "1.5e-7", "\u0661\u0662", "NaN", "+.5", "5."]  # fmt: skip
+    texts += [repr(float(x)) for x in rng.normal(size=200) * 10.0 ** rng.integers(-9, 9, 200)]
+    texts += [str(int(x)) for x in rng.integers(-(10**15), 10**15, size=50)]
+    for t in texts:
+        assert report._cell(t) == old_cell(t), t

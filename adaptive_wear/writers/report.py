@@ -98,14 +98,17 @@ def _num(v: Any) -> str:
 
 
 def _cell(text: str) -> str:
-    """A CSV cell as read: numbers re-formatted, text escaped."""
+    """A CSV cell as read: numbers re-formatted, text escaped. A text ``float`` accepts
+    holds none of the characters HTML escapes (& < > " '), nor does a formatted float, so
+    numbers skip the escaping (a case's report shows its cycle table, about 5,700 cells,
+    issue 15)."""
     try:
         f = float(text)
     except ValueError:
         return _esc(text)
     if text.strip().lstrip("+-").isdigit():
-        return _esc(text)
-    return _esc(_num(f))
+        return text
+    return "nan" if math.isnan(f) else f"{f:.6g}"
 
 
 def _sha256(path: Path) -> str:
