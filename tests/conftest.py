@@ -81,3 +81,37 @@ def write_case(path, case_or_dict) -> Path:
 def coarse_demo():
     """The coarse demo case (displacement control)."""
     return coarse_case(DEMO)
+
+
+def jittered_foundation(fd, *, seed: int, normals_first: bool = True):
+    """``fd`` (a Foundation) with its nodes jittered like an irregular CAD mesh, node by node.
+
+    Positions move by up to 0.3 of the node spacing (the root of the median node area, mm),
+    normals tilt by up to about 5 deg (components +-0.09, renormalised) and areas scale by
+    0.5-1.5, so that nothing a kernel does can rely on the parametric grid. Same thickness,
+    modulus, law and femoral field. Draws from ``default_rng(seed)``: normals, positions,
+    areas (``normals_first``) or positions, normals, areas (the order tests/test_speed.py and
+    tests/test_solver_compiled_steps.py were written with; another draw of the coarse
+    demo_force insert does not converge at step 24 of the compiled-steps test's 30).
+    """
+    import numpy as np
+
+    from adaptive_wear.foundation import Foundation
+
+    rng = np.random.default_rng(seed)
+    spacing = float(np.sqrt(np.median(fd.areas)))
+    if not normals_first:
+        positions = fd.positions + rng.uniform(-0.3, 0.3, fd.positions.shape) * spacing
+    normals = fd.normals + rng.uniform(-0.09, 0.09, fd.normals.shape)
+    normals /= np.linalg.norm(normals, axis=1)[:, None]
+    if normals_first:
+        positions = fd.positions + rng.uniform(-0.3, 0.3, fd.positions.shape) * spacing
+    return Foundation(
+        positions=positions,
+        normals=normals,
+        areas=fd.areas * rng.uniform(0.5, 1.5, len(fd.areas)),
+        thickness=fd.thickness,
+        modulus_MPa=fd.modulus,
+        law=fd.law,
+        field=fd.field,
+    )

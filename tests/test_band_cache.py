@@ -22,12 +22,11 @@ import math
 
 import numpy as np
 import pytest
-from conftest import DEMO, coarse_case
+from conftest import DEMO, coarse_case, jittered_foundation
 from test_band_search import _refined
 
 from adaptive_wear import contact_kernel
 from adaptive_wear.cycle import CycleModel
-from adaptive_wear.foundation import Foundation
 from adaptive_wear.geometry import build_geometry
 from adaptive_wear.simulator import CycleSolver, pose_transform
 
@@ -48,18 +47,7 @@ def irregular(demo):
     """The coarse demo with its nodes jittered by up to 0.3 spacings (as tests/test_speed.py)."""
     model, solver = demo
     fd = solver.foundation
-    rng = np.random.default_rng(7)
-    spacing = float(np.sqrt(np.median(fd.areas)))
-    nrm = fd.normals + rng.uniform(-0.09, 0.09, fd.normals.shape)
-    jittered = Foundation(
-        positions=fd.positions + rng.uniform(-0.3, 0.3, fd.positions.shape) * spacing,
-        normals=nrm / np.linalg.norm(nrm, axis=1)[:, None],
-        areas=fd.areas * rng.uniform(0.5, 1.5, len(fd.areas)),
-        thickness=fd.thickness,
-        modulus_MPa=fd.modulus,
-        law=fd.law,
-        field=fd.field,
-    )
+    jittered = jittered_foundation(fd, seed=7)
     return model, CycleSolver(jittered, origin_T=model.origin_T, setup=model.setup)
 
 

@@ -18,11 +18,10 @@ import functools
 
 import numpy as np
 import pytest
-from conftest import DEMO, DEMO_FORCE, ROOT, coarse_case
+from conftest import DEMO, DEMO_FORCE, ROOT, coarse_case, jittered_foundation
 
 from adaptive_wear import contact_kernel, integrals_kernel
 from adaptive_wear.cycle import CycleModel, _rates, sliding_integrals
-from adaptive_wear.foundation import Foundation
 from adaptive_wear.geometry import build_geometry
 from adaptive_wear.integrals import CROSS_SHEAR_KEYS, cycle_integrals
 from adaptive_wear.simulator import CycleResult, CycleSolver
@@ -89,19 +88,7 @@ def _jittered(model, mesh, nodes, thickness):
     """The insert's nodes jittered like an irregular CAD mesh (as in tests/test_speed.py):
     positions by up to 0.3 of the spacing, normals by up to 5 deg, areas by +-50 %."""
     fd = model.foundation(mesh, nodes, thickness)
-    rng = np.random.default_rng(11)
-    spacing = float(np.sqrt(np.median(fd.areas)))
-    normals = fd.normals + rng.uniform(-0.09, 0.09, fd.normals.shape)
-    normals /= np.linalg.norm(normals, axis=1)[:, None]
-    return Foundation(
-        positions=fd.positions + rng.uniform(-0.3, 0.3, fd.positions.shape) * spacing,
-        normals=normals,
-        areas=fd.areas * rng.uniform(0.5, 1.5, len(fd.areas)),
-        thickness=fd.thickness,
-        modulus_MPa=fd.modulus,
-        law=fd.law,
-        field=fd.field,
-    )
+    return jittered_foundation(fd, seed=11)
 
 
 CASES = {

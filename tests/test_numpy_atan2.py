@@ -17,11 +17,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import DEMO, coarse_case
+from conftest import DEMO, coarse_case, jittered_foundation
 
 from adaptive_wear import contact_kernel, numpy_atan2
 from adaptive_wear.cycle import CycleModel
-from adaptive_wear.foundation import Foundation
 from adaptive_wear.geometry import build_geometry
 from adaptive_wear.simulator import CycleSolver, pose_transform
 
@@ -103,19 +102,7 @@ def _solvers():
     geometry = build_geometry(case)
     model = CycleModel(case, geometry)
     fd = model.foundation(geometry.insert.mesh, geometry.articular_nodes, geometry.thickness_mm)
-    rng = np.random.default_rng(11)
-    spacing = float(np.sqrt(np.median(fd.areas)))
-    nrm = fd.normals + rng.uniform(-0.09, 0.09, fd.normals.shape)
-    nrm /= np.linalg.norm(nrm, axis=1)[:, None]
-    moved = Foundation(
-        positions=fd.positions + rng.uniform(-0.3, 0.3, fd.positions.shape) * spacing,
-        normals=nrm,
-        areas=fd.areas * rng.uniform(0.5, 1.5, len(fd.areas)),
-        thickness=fd.thickness,
-        modulus_MPa=fd.modulus,
-        law=fd.law,
-        field=fd.field,
-    )
+    moved = jittered_foundation(fd, seed=11)
     plain = CycleSolver(fd, origin_T=model.origin_T, setup=model.setup)
     return plain, CycleSolver(moved, origin_T=model.origin_T, setup=model.setup)
 

@@ -18,11 +18,10 @@ import math
 
 import numpy as np
 import pytest
-from conftest import DEMO, DEMO_FORCE, coarse_case
+from conftest import DEMO, DEMO_FORCE, coarse_case, jittered_foundation
 
 from adaptive_wear import contact_kernel, friction_kernel, simulator, solver_kernel
 from adaptive_wear.cycle import CycleModel
-from adaptive_wear.foundation import Foundation
 from adaptive_wear.geometry import build_geometry
 from adaptive_wear.simulator import STEP_LIMIT, CycleSolver, Restraint, SimulatorSetup
 
@@ -192,20 +191,7 @@ def _irregular_force_solver():
     g = build_geometry(case)
     model = CycleModel(case, g)
     fd = model.foundation(g.insert.mesh, g.articular_nodes, g.thickness_mm)
-    rng = np.random.default_rng(7)
-    spacing = float(np.sqrt(np.median(fd.areas)))
-    pos = fd.positions + rng.uniform(-0.3, 0.3, fd.positions.shape) * spacing
-    nrm = fd.normals + rng.uniform(-0.09, 0.09, fd.normals.shape)
-    nrm /= np.linalg.norm(nrm, axis=1)[:, None]
-    jittered = Foundation(
-        positions=pos,
-        normals=nrm,
-        areas=fd.areas * rng.uniform(0.5, 1.5, len(fd.areas)),
-        thickness=fd.thickness,
-        modulus_MPa=fd.modulus,
-        law=fd.law,
-        field=fd.field,
-    )
+    jittered = jittered_foundation(fd, seed=7, normals_first=False)
     return model, CycleSolver(jittered, origin_T=model.origin_T, setup=model.setup)
 
 

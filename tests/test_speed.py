@@ -17,11 +17,10 @@ import sys
 
 import numpy as np
 import pytest
-from conftest import DEMO, DEMO_FORCE, ROOT, coarse_case
+from conftest import DEMO, DEMO_FORCE, ROOT, coarse_case, jittered_foundation
 
 from adaptive_wear import contact_kernel
 from adaptive_wear.cycle import CycleModel
-from adaptive_wear.foundation import Foundation
 from adaptive_wear.geometry import build_geometry
 from adaptive_wear.simulator import CycleSolver, pose_transform
 
@@ -74,20 +73,7 @@ def irregular():
     """
     model, (mesh, nodes, thickness) = _model(DEMO)
     fd = model.foundation(mesh, nodes, thickness)
-    rng = np.random.default_rng(7)
-    spacing = float(np.sqrt(np.median(fd.areas)))
-    pos = fd.positions + rng.uniform(-0.3, 0.3, fd.positions.shape) * spacing
-    nrm = fd.normals + rng.uniform(-0.09, 0.09, fd.normals.shape)
-    nrm /= np.linalg.norm(nrm, axis=1)[:, None]
-    jittered = Foundation(
-        positions=pos,
-        normals=nrm,
-        areas=fd.areas * rng.uniform(0.5, 1.5, len(fd.areas)),
-        thickness=fd.thickness,
-        modulus_MPa=fd.modulus,
-        law=fd.law,
-        field=fd.field,
-    )
+    jittered = jittered_foundation(fd, seed=7, normals_first=False)
     solver = CycleSolver(jittered, origin_T=model.origin_T, setup=model.setup)
     return model, solver
 
