@@ -409,13 +409,16 @@ def clear_worker_cache() -> None:
 def _thread_field(fkey, fld):
     """This thread's own copy of the cached field ``fld``.
 
-    The compiled kernels keep scratch arrays on the field between calls
-    (``wall_kernel._buffers``: not thread-safe, one cycle at a time), so two samples on
-    two threads of one process (a Dask worker's threads; a ``processes=False`` cluster)
-    must not share one field object. A shallow copy shares the radius table and the other
-    arrays, which nothing writes, and gets its own attributes; the cached field itself
-    never runs a cycle. Within one thread the copy is kept, so its lazily built tables
-    (``contact_kernel.field_grid``) are built once per thread.
+    The compiled kernels keep scratch arrays and lazily built tables on the field between
+    calls (``wall_kernel._buffers`` keeps one set per thread, since the same object also
+    serves every ``CycleModel`` of this femur through ``cycle.femoral_field``); a copy per
+    thread keeps anything else written on it apart too, for two samples on two threads of
+    one process (a Dask worker's threads; a ``processes=False`` cluster). A shallow copy
+    shares the radius table and the other arrays, which nothing writes, and gets its own
+    attributes (but the same ``_wall_kernel_buffers`` dict, hence its per-thread sets: the
+    cached field may have run cycles as another model's field). Within one thread the copy
+    is kept, so its lazily built tables (``contact_kernel.field_grid``) are built once per
+    thread.
     """
     import copy
 

@@ -36,6 +36,7 @@ of a dozen numpy calls per evaluation.
 from __future__ import annotations
 
 import math
+import threading
 
 import numpy as np
 
@@ -539,12 +540,17 @@ BUFFERED_NODES = 64
 
 def _buffers(field, k: int, npts: int) -> tuple:
     """work (13 k + 9,), pts (3, npts), istate (8 + 4 k,) and their views (the rows of
-    pts, the depths and the normals in work) for k nodes; kept on the field for small k.
-    Not thread-safe (like ``contact_kernel._work``): one process solves one cycle at a time."""
-    cache = getattr(field, "_wall_kernel_buffers", None)
+    pts, the depths and the normals in work) for k nodes; kept on the field for small k,
+    one set per thread: a field is shared by every cycle of a process on the same femur
+    (``cycle.femoral_field``), and two cycles on two threads (a Dask worker's threads) must
+    not write each other's buffers (sweep results then moved by about 1e-13-1e-9)."""
+    caches = getattr(field, "_wall_kernel_buffers", None)
+    if caches is None:
+        caches = {}
+        object.__setattr__(field, "_wall_kernel_buffers", caches)
+    cache = caches.get(threading.get_ident())
     if cache is None:
-        cache = {}
-        object.__setattr__(field, "_wall_kernel_buffers", cache)
+        cache = caches.setdefault(threading.get_ident(), {})
     buf = cache.get(k)
     if buf is None or buf[1].shape[1] != npts:
         work = np.empty(13 * k + 9)

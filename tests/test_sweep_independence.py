@@ -79,8 +79,22 @@ def test_a_sample_after_other_samples_gives_its_fresh_outputs(plan, fresh, order
     sweep.clear_worker_cache()
 
 
-def test_samples_on_concurrent_threads_give_their_fresh_outputs(plan, fresh):
+@pytest.mark.parametrize("primed", [False, True], ids=["fresh_field", "field_used_before"])
+def test_samples_on_concurrent_threads_give_their_fresh_outputs(plan, fresh, primed):
     sweep.clear_worker_cache()
+    if primed:
+        # a cycle on the process's shared field object first (cycle.femoral_field hands the
+        # same object to every model of this femur): its kernels' buffers are on it before
+        # the sweep's per-thread copies are made (the full suite's order; CI saw 3e-14)
+        from adaptive_wear.cycle import CycleModel
+
+        geometry, _, mine = sweep.shared_parts(plan.case)
+        model = CycleModel(plan.case, geometry)
+        assert model.field is not mine  # the object the threads' copies are made from
+        assert any(f is model.field for f in sweep._FIELD_CACHE.values())
+        model.run(geometry.insert.mesh, geometry.articular_nodes, geometry.thickness_mm)
+        assert "_wall_kernel_buffers" in model.field.__dict__
+        sweep._THREAD_FIELDS.__dict__.clear()
     got: dict[int, list] = {i: [] for i in range(plan.samples)}
     errors = []
 

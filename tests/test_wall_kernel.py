@@ -236,3 +236,23 @@ def test_results_stay_valid_after_the_next_call(jittered):
     assert not np.array_equal(d1, kept[0], equal_nan=True)
     np.testing.assert_array_equal(d0, kept[0])
     np.testing.assert_array_equal(nu0, kept[1])
+
+
+def test_buffers_are_per_thread_on_a_shared_field():
+    # one field object serves every cycle of a process on the same femur
+    # (cycle.femoral_field); two threads must never be handed the same scratch arrays
+    import threading
+
+    class Field:  # any object the kernel can keep attributes on
+        pass
+
+    field = Field()
+    mine = wall_kernel._buffers(field, 8, 5)
+    assert wall_kernel._buffers(field, 8, 5)[0] is mine[0]  # kept within a thread
+    theirs = []
+    t = threading.Thread(target=lambda: theirs.append(wall_kernel._buffers(field, 8, 5)))
+    t.start()
+    t.join()
+    for a, b in zip(mine[:3], theirs[0][:3], strict=True):
+        assert a is not b and not np.shares_memory(a, b)
+    assert wall_kernel._buffers(field, 8, 5)[0] is mine[0]
