@@ -1167,16 +1167,13 @@ class CycleSolver:
         q_c = self._candidates_pose
         if q_c is None:
             return np.inf
-        f, v, i, x, y, z = q.tolist()
-        fc, vc, ic, xc, yc, zc = q_c
-        dx, dy, dz = x - xc, y - yc, z - zc
-        turn = (abs(f - fc) + abs(v - vc)) + abs(i - ic)
-        lever = self._lever_mm + math.sqrt(xc * xc + yc * yc + zc * zc)
-        shift = math.sqrt(dx * dx + dy * dy + dz * dz) + lever * turn
+        xc, yc, zc = q_c[3:]
+        shift = self._moved(q, extra_lever_mm=math.sqrt(xc * xc + yc * yc + zc * zc))
         return shift * (1.0 + 1e-12) + 1e-12
 
-    def _moved(self, q) -> float:
-        """Bound on how far the femur moved anywhere over the insert since the candidates."""
+    def _moved(self, q, *, extra_lever_mm: float = 0.0) -> float:
+        """Bound on how far the femur moved anywhere over the insert since the candidates
+        (over a lever longer by ``extra_lever_mm``: ``_shift``)."""
         q_c = self._candidates_pose
         if q_c is None:
             return np.inf
@@ -1186,7 +1183,8 @@ class CycleSolver:
         fc, vc, ic, xc, yc, zc = q_c
         dx, dy, dz = x - xc, y - yc, z - zc
         turn = (abs(f - fc) + abs(v - vc)) + abs(i - ic)
-        return math.sqrt(dx * dx + dy * dy + dz * dz) + self._lever_mm * turn
+        lever = self._lever_mm + extra_lever_mm
+        return math.sqrt(dx * dx + dy * dy + dz * dz) + lever * turn
 
     def _candidates(self, q) -> NodeSet:
         self._candidates_pose = tuple(np.asarray(q, float).tolist())
