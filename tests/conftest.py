@@ -115,3 +115,30 @@ def jittered_foundation(fd, *, seed: int, normals_first: bool = True):
         law=fd.law,
         field=fd.field,
     )
+
+
+def contact_probes(solver, rng, flexion_ml, pushes):
+    """Poses that press the femur into ``solver``'s insert, for kernel comparisons.
+
+    For each (flexion deg, ML offset mm) of ``flexion_ml``: the reference path's first
+    contact at a random AP offset (``rng.uniform(-1.5, 1.5)`` mm, drawn in order), then
+    pushed down by each of ``pushes`` (mm). Yields (rotation, origin, previous pose
+    (rotation, origin) a small motion away, the band's NodeSet at margin 1 mm).
+    """
+    import numpy as np
+
+    from adaptive_wear import contact_kernel
+    from adaptive_wear.simulator import pose_transform
+
+    for flex_deg, ml in flexion_ml:
+        q = np.array([np.radians(flex_deg), 0.01, 0.03, ml, rng.uniform(-1.5, 1.5), 0.0])
+        with contact_kernel.reference_path():
+            q = solver._approach(q)
+        for push in pushes:
+            qq = q.copy()
+            qq[5] -= push
+            rot, org = pose_transform(qq, solver.origin_T, solver.setup.medial_sign)
+            q_prev = qq + np.array([-0.03, 0.001, 0.01, 0.05, 0.3, -0.01])
+            prev = pose_transform(q_prev, solver.origin_T, solver.setup.medial_sign)
+            nodes = solver.foundation.nodes(contact_kernel.band(solver.foundation, rot, org, 1.0))
+            yield rot, org, prev, nodes

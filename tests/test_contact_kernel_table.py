@@ -16,12 +16,12 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import DEMO, coarse_case, jittered_foundation
+from conftest import DEMO, coarse_case, contact_probes, jittered_foundation
 
 from adaptive_wear import contact_kernel
 from adaptive_wear.cycle import CycleModel
 from adaptive_wear.geometry import build_geometry
-from adaptive_wear.simulator import CycleSolver, pose_transform
+from adaptive_wear.simulator import CycleSolver
 
 pytestmark = pytest.mark.skipif(not contact_kernel.AVAILABLE, reason="numba not installed")
 
@@ -43,30 +43,21 @@ def test_compiled_equals_interpreted(solvers, which, monkeypatch):
     solver = solvers[which]
     rng = np.random.default_rng(8)
     loaded, walled = [], 0
-    for flex_deg, ml in ((5.0, 0.3), (30.0, 7.5), (55.0, -8.0), (70.0, 8.5)):
-        q = np.array([np.radians(flex_deg), 0.01, 0.03, ml, rng.uniform(-1.5, 1.5), 0.0])
-        with contact_kernel.reference_path():
-            q = solver._approach(q)
-        for push in (0.2, 1.0):
-            qq = q.copy()
-            qq[5] -= push
-            rot, org = pose_transform(qq, solver.origin_T, solver.setup.medial_sign)
-            q_prev = qq + np.array([-0.03, 0.001, 0.01, 0.05, 0.3, -0.01])
-            prev = pose_transform(q_prev, solver.origin_T, solver.setup.medial_sign)
-            nodes = solver.foundation.nodes(contact_kernel.band(solver.foundation, rot, org, 1.0))
-            for mu in (0.0, 0.04):
-                args = (solver.foundation, rot, org, nodes, prev, mu, 1e-3)
-                compiled = [a.copy() for a in contact_kernel.loads(*args)]
-                with monkeypatch.context() as mp:
-                    mp.setattr(contact_kernel, "USE_NUMPY_LOOP", False)
-                    for name in _PIECES:
-                        mp.setattr(contact_kernel, name, getattr(contact_kernel, name).py_func)
-                    interpreted = contact_kernel.loads(*args)
-                for a, b in zip(compiled, interpreted, strict=True):
-                    assert np.array_equal(a, b)
-                loaded.append(int((compiled[0] > 0).sum()))
-                work = contact_kernel._work(solver.foundation, len(nodes.positions))
-                walled += int(work[6].any())
+    flexion_ml = ((5.0, 0.3), (30.0, 7.5), (55.0, -8.0), (70.0, 8.5))
+    for rot, org, prev, nodes in contact_probes(solver, rng, flexion_ml, (0.2, 1.0)):
+        for mu in (0.0, 0.04):
+            args = (solver.foundation, rot, org, nodes, prev, mu, 1e-3)
+            compiled = [a.copy() for a in contact_kernel.loads(*args)]
+            with monkeypatch.context() as mp:
+                mp.setattr(contact_kernel, "USE_NUMPY_LOOP", False)
+                for name in _PIECES:
+                    mp.setattr(contact_kernel, name, getattr(contact_kernel, name).py_func)
+                interpreted = contact_kernel.loads(*args)
+            for a, b in zip(compiled, interpreted, strict=True):
+                assert np.array_equal(a, b)
+            loaded.append(int((compiled[0] > 0).sum()))
+            work = contact_kernel._work(solver.foundation, len(nodes.positions))
+            walled += int(work[6].any())
     n = contact_kernel.CHUNK_NODES
     assert max(loaded) > n and any(c > n and c % n for c in loaded)  # several chunks
     assert walled > 0  # the fixed-depth pass ran

@@ -17,12 +17,12 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import DEMO, coarse_case, jittered_foundation
+from conftest import DEMO, coarse_case, contact_probes, jittered_foundation
 
 from adaptive_wear import contact_kernel, numpy_atan2
 from adaptive_wear.cycle import CycleModel
 from adaptive_wear.geometry import build_geometry
-from adaptive_wear.simulator import CycleSolver, pose_transform
+from adaptive_wear.simulator import CycleSolver
 
 pytestmark = pytest.mark.skipif(not contact_kernel.AVAILABLE, reason="numba not installed")
 
@@ -112,29 +112,20 @@ def test_one_call_equals_separate_calls(which, monkeypatch):
     solver = _solvers()[which]
     rng = np.random.default_rng(6)
     walled = 0
-    for flex_deg, ml in ((5.0, 0.3), (30.0, 7.5), (55.0, -8.0), (20.0, -0.5), (70.0, 8.5)):
-        q = np.array([np.radians(flex_deg), 0.01, 0.03, ml, rng.uniform(-1.5, 1.5), 0.0])
-        with contact_kernel.reference_path():
-            q = solver._approach(q)
-        for push in (0.1, 0.5, 1.5):
-            qq = q.copy()
-            qq[5] -= push
-            rot, org = pose_transform(qq, solver.origin_T, solver.setup.medial_sign)
-            q_prev = qq + np.array([-0.03, 0.001, 0.01, 0.05, 0.3, -0.01])
-            prev = pose_transform(q_prev, solver.origin_T, solver.setup.medial_sign)
-            nodes = solver.foundation.nodes(contact_kernel.band(solver.foundation, rot, org, 1.0))
-            for mu in (0.0, 0.04):
-                args = (solver.foundation, rot, org, nodes, prev, mu, 1e-3)
-                one = [a.copy() for a in contact_kernel.loads(*args)]
-                monkeypatch.setattr(contact_kernel, "USE_NUMPY_LOOP", False)
-                sep = contact_kernel.loads(*args)
-                monkeypatch.setattr(contact_kernel, "USE_NUMPY_LOOP", True)
-                for a, b in zip(one, sep, strict=True):
-                    assert np.array_equal(a, b)
-                assert (one[1] > 0).sum() > 0  # nodes in contact
-                fd = solver.foundation
-                walled += int(
-                    fd.field._wall_cell.any()
-                    and contact_kernel._work(fd, len(nodes.positions))[6].any()
-                )
+    flexion_ml = ((5.0, 0.3), (30.0, 7.5), (55.0, -8.0), (20.0, -0.5), (70.0, 8.5))
+    for rot, org, prev, nodes in contact_probes(solver, rng, flexion_ml, (0.1, 0.5, 1.5)):
+        for mu in (0.0, 0.04):
+            args = (solver.foundation, rot, org, nodes, prev, mu, 1e-3)
+            one = [a.copy() for a in contact_kernel.loads(*args)]
+            monkeypatch.setattr(contact_kernel, "USE_NUMPY_LOOP", False)
+            sep = contact_kernel.loads(*args)
+            monkeypatch.setattr(contact_kernel, "USE_NUMPY_LOOP", True)
+            for a, b in zip(one, sep, strict=True):
+                assert np.array_equal(a, b)
+            assert (one[1] > 0).sum() > 0  # nodes in contact
+            fd = solver.foundation
+            walled += int(
+                fd.field._wall_cell.any()
+                and contact_kernel._work(fd, len(nodes.positions))[6].any()
+            )
     assert walled > 0  # the edge-wall branch was exercised
