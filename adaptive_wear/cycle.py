@@ -8,10 +8,12 @@ and returns a ``CycleOutcome``.
 
 from __future__ import annotations
 
+import sys
+import threading
 from dataclasses import dataclass, replace
 
 import numpy as np
-from threadpoolctl import threadpool_limits
+from threadpoolctl import ThreadpoolController
 
 from adaptive_wear import integrals_kernel, ligaments
 from adaptive_wear.foundation import FemoralField, Foundation, dilatational_modulus
@@ -21,7 +23,7 @@ from adaptive_wear.integrals import (
     integrals_from_sums,
     scatter_nodes,
 )
-from adaptive_wear.profiles import get_profile, resample, scaled
+from adaptive_wear.profiles import BUILTIN, get_profile, resample, scaled
 from adaptive_wear.simulator import (
     CycleResult,
     CycleSolver,
@@ -115,22 +117,89 @@ def sliding_integrals(result: CycleResult, *, period_s: float) -> CycleIntegrals
     return scatter_nodes(touched_only, touched)
 
 
+#: Resampled inputs this process computed (:func:`step_inputs`), by everything they are a
+#: function of; most recent last, at most STEP_INPUTS_CACHE_SIZE. A sweep of friction or
+#: load offset resamples the same profile for every sample otherwise (10.8 ms, issue 15).
+STEP_INPUTS_CACHE_SIZE = 16
+_STEP_INPUTS: dict = {}
+_STEP_INPUTS_LOCK = threading.Lock()
+
+
 def step_inputs(case) -> StepInputs:
-    """The case's profile, scaled and resampled periodically to ``steps_per_cycle``."""
+    """The case's profile, scaled and resampled periodically to ``steps_per_cycle``.
+
+    A pure function of :func:`_step_inputs_key` (the profile, by name or by the CSV file's
+    content, the control, the load and kinematics scales, the step count, the IE axis
+    offsets and ``geometry.medial``), so a process computes it once per key and hands out
+    copies (:func:`_step_inputs_of` computes it from those values alone).
+    """
+    key = _step_inputs_key(case)
+    if key is None:  # an unreadable profile file: raise its error as before
+        return _step_inputs_of(*_step_inputs_args(case))
+    with _STEP_INPUTS_LOCK:
+        hit = _STEP_INPUTS.pop(key, None)
+        if hit is not None:
+            _STEP_INPUTS[key] = hit
+    if hit is None:
+        hit = _step_inputs_of(*_step_inputs_args(case))
+        with _STEP_INPUTS_LOCK:
+            _STEP_INPUTS[key] = hit
+            while len(_STEP_INPUTS) > STEP_INPUTS_CACHE_SIZE:
+                _STEP_INPUTS.pop(next(iter(_STEP_INPUTS)))
+    # copies: a caller that writes into its arrays cannot change another's
+    return replace(hit, **{k: None if v is None else v.copy() for k, v in vars(hit).items()})
+
+
+def _step_inputs_args(case) -> tuple:
+    """Everything :func:`step_inputs` reads of a case, in :func:`_step_inputs_of`'s order."""
     sim = case.section("simulator")
-    profile = get_profile(sim["profile"], sim["control"])
-    profile = scaled(profile, load=sim["load_scale"], kinematics=sim["kinematics_scale"])
-    profile = resample(profile, sim["steps_per_cycle"])
+    return (
+        sim["profile"],
+        sim["control"],
+        sim["load_scale"],
+        sim["kinematics_scale"],
+        sim["steps_per_cycle"],
+        sim["ie_axis_medial_mm"],
+        sim["ie_axis_anterior_mm"],
+        case.get("geometry.medial"),
+    )
+
+
+def _step_inputs_key(case):
+    """The cache key of :func:`step_inputs`: its arguments, floats by their exact repr (so
+    -0.0 and 0.0 differ), a profile file by its path and a digest of its bytes (an edited
+    file is a new key). None when the file cannot be read."""
+    import hashlib
+    from pathlib import Path
+
+    profile, *rest = _step_inputs_args(case)
+    if isinstance(profile, str) and profile in BUILTIN:
+        pkey = ("built-in", profile, None)
+    else:
+        try:
+            path = Path(profile).resolve()
+            pkey = ("file", str(path), hashlib.blake2b(path.read_bytes()).hexdigest())
+        except (OSError, TypeError, ValueError):
+            return None
+    return (pkey, *(repr(float(x)) if isinstance(x, float) else repr(x) for x in rest))
+
+
+def _step_inputs_of(
+    profile_name, control, load_scale, kinematics_scale, steps, medial, anterior, medial_side
+) -> StepInputs:
+    """:func:`step_inputs` from the values it reads (no cache)."""
+    profile = get_profile(profile_name, control)
+    profile = scaled(profile, load=load_scale, kinematics=kinematics_scale)
+    profile = resample(profile, steps)
     c = profile.columns
     axis_ml = axis_ap = None
-    medial, anterior = sim["ie_axis_medial_mm"], sim["ie_axis_anterior_mm"]
     if c.get("ie_deg") is not None and (medial or anterior):
         # the tibia turns about an axis fixed in it, away from the femoral origin
         axis_ml, axis_ap = tibial_axis_offsets(
             c["ie_deg"],
             axis_medial_mm=medial,
             axis_anterior_mm=anterior,
-            medial_sign=1 if case.get("geometry.medial") == "+x" else -1,
+            medial_sign=1 if medial_side == "+x" else -1,
         )
     return StepInputs(
         time_pct=np.asarray(profile.time_pct),
@@ -283,6 +352,22 @@ def _rates(depths: dict, node_areas_mm2: np.ndarray, *, density_mg_per_mm3: floa
     )
 
 
+#: (number of modules imported when it was made, ThreadpoolController) of this process
+_POOLS: list = [-1, None]
+
+
+def _blas_single_threaded():
+    """``threadpoolctl.threadpool_limits(limits=1, user_api="blas")`` without its scan of
+    the loaded libraries at every call (1.4-5 ms a cycle, issue 15): one controller is
+    kept and made again whenever a module was imported since, since a library (scipy's
+    own OpenBLAS, say) is loaded by an import. The limit itself (set to one thread on
+    entry, the previous counts restored on exit) is the same."""
+    n = len(sys.modules)
+    if _POOLS[1] is None or _POOLS[0] != n:
+        _POOLS[:] = [n, ThreadpoolController()]
+    return _POOLS[1].limit(limits=1, user_api="blas")
+
+
 class CycleModel:
     """What stays fixed while the insert wears: femur field, simulator set-up, inputs, law."""
 
@@ -343,7 +428,7 @@ class CycleModel:
         initial_pose: np.ndarray | None = None,
     ) -> CycleOutcome:
         """Simulate one cycle on the insert surface ``mesh`` (articular ``nodes``)."""
-        with threadpool_limits(limits=1, user_api="blas"):
+        with _blas_single_threaded():
             return self._run(mesh, nodes, thickness_mm, initial_pose=initial_pose)
 
     def _run(self, mesh, nodes, thickness_mm, *, initial_pose) -> CycleOutcome:
