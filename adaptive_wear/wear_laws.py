@@ -59,7 +59,6 @@ from dataclasses import dataclass, field
 from types import MappingProxyType
 
 import numpy as np
-from scipy.interpolate import RegularGridInterpolator
 
 from adaptive_wear.integrals import CROSS_SHEAR_KEYS, CycleIntegrals
 
@@ -549,6 +548,9 @@ def table_law(
         raise ValueError("table_law: need at least 2 CS values and 2 pressure values")
     if np.any(np.diff(cs_grid) <= 0) or np.any(np.diff(p_grid) <= 0):
         raise ValueError("table_law: cs_values and p_values must be strictly increasing")
+    # imported here: scipy.interpolate costs every command 0.3 s of imports (issue 15)
+    from scipy.interpolate import RegularGridInterpolator
+
     interp = RegularGridInterpolator((cs_grid, p_grid), table, method="linear")
 
     def driver(g: CycleIntegrals) -> np.ndarray:
