@@ -484,6 +484,7 @@ class SweepResult:
 
     def plot_histogram(self, *, law: str | None = None) -> Figure:
         """Distribution of the law's wear rate over the successful samples (integer counts)."""
+        from adaptive_wear.sweep import RATE_UNITS
         from adaptive_wear.writers.plots import plot_histogram
 
         law = self._law(law)
@@ -492,7 +493,7 @@ class SweepResult:
         return plot_histogram(
             None,
             values=ok[f"{law}_mm3_per_Mc"].to_numpy(float),
-            label=f"{law} wear rate (mm$^3$/Mc)",
+            label=f"{law} wear rate ({RATE_UNITS})",
             title=f"{self.summary.get('case', '')}: {law} wear rate",
         )
 

@@ -84,6 +84,11 @@ __all__ = [
 
 JOURNAL = "sweep_samples.jsonl"
 JOURNAL_VERSION = 1
+#: Wear-rate units of the histogram's axis: a Unicode superscript instead of mathtext's
+#: ``mm$^3$``, the same text without matplotlib's mathtext parser, which parses it again at
+#: every draw (0.1 of the histogram's 0.5-0.6 CPU s, the study's last serial seconds; as
+#: writers.plots.RATE_UNITS does for the corroboration figures, issue 15)
+RATE_UNITS = "mm\u00b3/Mc"
 #: sections whose keys cannot be varied (they do not describe the physics)
 FORBIDDEN_SECTIONS = ("case", "sweep", "output")
 NUMERIC_KINDS = ("float", "int")
@@ -651,6 +656,10 @@ START_METHOD = "fork" if sys.platform.startswith("linux") else "spawn"
 #: A one-cycle study on a forking pool of N workers: N - 1 forked children and this
 #: process compute (:func:`_run_shared`); False: N children, this process waits.
 PARENT_COMPUTES = True
+#: Fork the children straight after :func:`_prepare` (True), or after this process ran
+#: the first sample (False: session 6's order, kept for comparisons): the first sample's
+#: 0.2-0.3 s then run beside the children instead of before them (issue 15).
+FORK_BEFORE_FIRST_SAMPLE = True
 
 
 def preload_kernels() -> int:
@@ -740,11 +749,28 @@ def _prepare(case: Case, task: dict | None) -> None:
     loader.start()
     try:
         if task is not None:
-            shared_parts(with_overrides(case, task["overrides"]))
+            _, _, fld = shared_parts(with_overrides(case, task["overrides"]))
+            _kernel_tables(fld)
     except Exception:  # noqa: BLE001 - the sample records its own error
         pass
     finally:
         loader.join()
+
+
+def _kernel_tables(fld) -> None:
+    """Build the tables the compiled kernels hang on a femoral field at their first call
+    (``contact_kernel.field_grid``: the padded radius table's bounds, several MB), here
+    before the pool forks, so that every process reads one inherited copy instead of
+    building its own (each building its own cost 10 % a sample, measured in session 6).
+    A pure function of the field, so the rows are the same; without the compiled kernels
+    nothing is built."""
+    try:
+        from adaptive_wear import contact_kernel
+    except Exception:  # noqa: BLE001 - no numba: the numpy path builds no tables
+        return
+    grid = getattr(contact_kernel, "field_grid", None)
+    if grid is not None and getattr(fld, "_flat", None) is not None:
+        grid(fld)
 
 
 def _warm_imports(plots: bool) -> threading.Thread | None:
@@ -1178,13 +1204,19 @@ def _run_sweep(plan, out, executor, scheduler, t0, *, workers, resume, retry_fai
             if tasks and plan.mode == "cycle" and (n_workers == 1 or shared):
                 _prepare(case, tasks[0])
             if n_workers == 1:
+                if tasks and plan.mode == "cycle" and (os.cpu_count() or 1) > 1:
+                    # the writers' imports beside the samples, on the core this study
+                    # leaves idle (the compiled kernels run without the GIL); not in run
+                    # mode, whose samples import the writers themselves
+                    warm.append(_warm_imports(bool(case.section("output")["plots"])))
                 _run_inprocess(tasks, case, on_record)
             elif tasks and shared:
-                # the first sample here, before the fork: the tables the kernels build on
-                # the field at their first call are then inherited, one copy in memory
-                # for all processes (each building its own cost 10 % a sample, measured)
-                _run_inprocess(tasks[:1], case, on_record)
-                rest = tasks[1:]
+                # the tables the kernels build on the field at their first call were built
+                # by _prepare, so the children inherit them (one copy in memory for all
+                # processes): fork at once, and this process computes while they start
+                first = 0 if FORK_BEFORE_FIRST_SAMPLE else 1
+                _run_inprocess(tasks[:first], case, on_record)
+                rest = tasks[first:]
                 if rest and PARENT_COMPUTES:
                     _run_shared(rest, case, min(n_workers, len(rest) + 1), on_record,
                                 started=started)  # fmt: skip
@@ -1361,7 +1393,7 @@ def write_outputs(plan: SweepPlan, rows: list[dict], out: Path, *, law: str) -> 
         plot_histogram(
             out / "histogram.png",
             values=_column(ok_rows, law_col),
-            label=f"{law} wear rate (mm$^3$/Mc)",
+            label=f"{law} wear rate ({RATE_UNITS})",
             title=f"{plan.case.name}: {law} wear rate",
         )
         _join(child, tornado, [out / "tornado.png"])
