@@ -232,7 +232,10 @@ def footprint_radius_mm(mesh: TriMesh, *, axis_xy_mm) -> float:
     if not down.any():
         return 0.0
     area = mesh.face_areas[down]
-    r = np.linalg.norm(mesh.face_centroids[down, :2] - np.asarray(axis_xy_mm, float), axis=1)
+    # the centroids of the tray side's faces only (TriMesh.face_centroids' row means), not
+    # all faces': nothing else reads the insert's centroids before the first cycle
+    centroids = mesh.vertices[mesh.faces[down]].mean(axis=1)
+    r = np.linalg.norm(centroids[:, :2] - np.asarray(axis_xy_mm, float), axis=1)
     return float((area * r).sum() / area.sum())
 
 
@@ -289,10 +292,8 @@ def case_law(case):
 
 def field_spacing_mm(femoral_mesh: TriMesh, insert_mesh: TriMesh) -> float:
     """Radius-field spacing: a quarter of the finer mesh's median edge, 0.1..0.5 mm."""
-    edges = []
-    for m in (femoral_mesh, insert_mesh):
-        e = m.edges_unique
-        edges.append(np.median(np.linalg.norm(m.vertices[e[:, 0]] - m.vertices[e[:, 1]], axis=1)))
+    # TriMesh.median_edge_mm is kept on the mesh: the models of one geometry's cases read it
+    edges = [m.median_edge_mm for m in (femoral_mesh, insert_mesh)]
     return float(np.clip(min(edges) / 4.0, 0.1, 0.5))
 
 

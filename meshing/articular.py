@@ -6,7 +6,7 @@ import numpy as np
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
-from meshing.surface import TriMesh
+from meshing.surface import TriMesh, unique_ints
 from meshing.thickness import ray_intersector
 
 MIN_COMPONENT_FRACTION = 0.10
@@ -96,8 +96,8 @@ def find_articular_nodes(
     area = np.bincount(labels[cand], weights=mesh.face_areas[cand])
     keep_lab = np.flatnonzero(area >= MIN_COMPONENT_FRACTION * area.max())
     keep = cand & np.isin(labels, keep_lab)
-    nodes = np.unique(mesh.faces[keep])
+    nodes = unique_ints(mesh.faces[keep])
     if exclude_rim:
-        steep = np.unique(mesh.faces[~facing])
+        steep = unique_ints(mesh.faces[~facing])
         nodes = np.setdiff1d(nodes, steep, assume_unique=True)
     return nodes

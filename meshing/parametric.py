@@ -30,7 +30,7 @@ from functools import partial
 import numpy as np
 from scipy.spatial import Delaunay, cKDTree
 
-from meshing.surface import TriMesh
+from meshing.surface import TriMesh, unique_ints
 from meshing.thickness import first_hits
 
 FOOTPRINT_EXPONENT = 4.0
@@ -70,7 +70,7 @@ class InsertGeometry:
     design: dict = field(default_factory=dict)
 
     def __post_init__(self):
-        nodes = np.unique(np.asarray(self.articular_nodes, dtype=np.int64).ravel())
+        nodes = unique_ints(np.asarray(self.articular_nodes, dtype=np.int64))
         if nodes.size and (nodes[0] < 0 or nodes[-1] >= self.mesh.n_vertices):
             raise ValueError("articular_nodes refer to vertices that do not exist")
         dwell = np.array(self.dwell_points, dtype=float).reshape(2, 3)

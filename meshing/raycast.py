@@ -100,7 +100,8 @@ class EmbreeIntersector:
         return self._scene
 
     def _run(self, origins: np.ndarray, directions: np.ndarray) -> np.ndarray:
-        scaled = (np.array(origins, dtype=np.float64) - self._origin) * self._scale
+        # the subtraction makes the new array (no copy of the origins first)
+        scaled = (np.asarray(origins, dtype=np.float64) - self._origin) * self._scale
         return self._embree().run(scaled.astype(np.float32), directions.astype(np.float32))
 
     def _plane_data(self):
@@ -136,8 +137,11 @@ class EmbreeIntersector:
         Returns (index_tri (h,), index_ray (h,)) and, with ``return_locations``,
         locations (h, 3) on the hit triangles' planes.
         """
-        ray_origins = np.array(ray_origins, dtype=np.float64)
-        ray_directions = np.array(ray_directions, dtype=np.float64)
+        # copied only when the multiple-hit loop moves the origins; _unitize makes new
+        # directions (the caller's arrays are never written)
+        copy = np.array if multiple_hits else np.asarray
+        ray_origins = copy(ray_origins, dtype=np.float64)
+        ray_directions = np.asarray(ray_directions, dtype=np.float64)
         if ray_origins.shape != ray_directions.shape:
             raise ValueError("Ray origin and direction don't match!")
         ray_directions = _unitize(ray_directions)
@@ -152,12 +156,15 @@ class EmbreeIntersector:
             ray_offsets = ray_directions * base_offset
         last_hit = np.full(len(ray_origins), -1, dtype=np.int64)
         live = np.arange(len(ray_origins))
-        for _depth in range(max_hits):
-            query = self._run(ray_origins[live], ray_directions[live])
+        for depth in range(max_hits):
+            if depth == 0:  # every ray: live is arange, no gathered copies
+                query = self._run(ray_origins, ray_directions)
+            else:
+                query = self._run(ray_origins[live], ray_directions[live])
             hit = query != -1
             if not hit.any():
                 break
-            hit_rays = live[hit]
+            hit_rays = np.flatnonzero(hit) if depth == 0 else live[hit]
             hit_tris = query[hit]
             if not multiple_hits and not return_locations:
                 result_triangle.append(hit_tris)
@@ -166,15 +173,20 @@ class EmbreeIntersector:
             if not multiple_hits:
                 # first hits with locations: no ray was stepped off a face yet, so none is
                 # stuck (trimesh's duplicate test is all False here)
+                # np.take: the same rows as fancy indexing, without its generic path
                 new_origins, valid = _planes_lines(
-                    plane_origins[hit_tris],
-                    plane_normals[hit_tris],
-                    ray_origins[hit_rays],
-                    ray_directions[hit_rays],
+                    np.take(plane_origins, hit_tris, axis=0),
+                    np.take(plane_normals, hit_tris, axis=0),
+                    np.take(ray_origins, hit_rays, axis=0),
+                    np.take(ray_directions, hit_rays, axis=0),
                 )
                 result_locations.append(new_origins)
-                result_triangle.append(hit_tris[valid])
-                result_ray_idx.append(hit_rays[valid])
+                if valid is None:
+                    result_triangle.append(hit_tris)
+                    result_ray_idx.append(hit_rays)
+                else:
+                    result_triangle.append(hit_tris[valid])
+                    result_ray_idx.append(hit_rays[valid])
                 break
             # a ray reported on the face it was stepped off is stuck there (precision)
             dupe = last_hit[hit_rays] == hit_tris
@@ -188,7 +200,8 @@ class EmbreeIntersector:
                 ray_origins[ok_rays],
                 ray_directions[ok_rays],
             )
-            ok_rays, ok_tris = ok_rays[valid], ok_tris[valid]
+            if valid is not None:
+                ok_rays, ok_tris = ok_rays[valid], ok_tris[valid]
             result_locations.append(new_origins)
             result_triangle.append(ok_tris)
             result_ray_idx.append(ok_rays)
@@ -228,11 +241,16 @@ class EmbreeIntersector:
 
 def _planes_lines(plane_origins, plane_normals, line_origins, line_directions):
     """trimesh.intersections.planes_lines: each line's point on its plane, and which lines
-    are not (nearly) parallel to their plane."""
+    are not (nearly) parallel to their plane (None: all of them, nothing selected)."""
     origin_vectors = plane_origins - line_origins
     projection_ori = _diagonal_dot(origin_vectors, plane_normals)
     projection_dir = _diagonal_dot(line_directions, plane_normals)
     valid = np.abs(projection_dir) > _PARALLEL
+    if valid.all():  # the usual case: the same arithmetic on the unselected arrays
+        distance = np.divide(projection_ori, projection_dir)
+        on_plane = line_directions * distance.reshape((-1, 1))
+        on_plane += line_origins
+        return on_plane, None
     distance = np.divide(projection_ori[valid], projection_dir[valid])
     on_plane = line_directions[valid] * distance.reshape((-1, 1))
     on_plane += line_origins[valid]

@@ -17,6 +17,19 @@ import numpy as np
 TOPOLOGY_ONLY = ("edges_unique", "is_watertight_oriented", "face_components")
 
 
+def unique_ints(a: np.ndarray) -> np.ndarray:
+    """``np.unique(a)`` of an integer array (flattened, sorted, each value once), by a sort
+    and a mask: numpy 2.4's ``np.unique`` hashes first and sorts the result, 8-10 times
+    slower on the 40-70k edge keys of a mesh (17 against 2 ms, issue 15)."""
+    s = np.sort(np.asarray(a).ravel())
+    if s.size == 0:
+        return s
+    keep = np.empty(s.size, dtype=bool)
+    keep[0] = True
+    np.not_equal(s[1:], s[:-1], out=keep[1:])
+    return s[keep]
+
+
 @dataclass(frozen=True, eq=False)
 class TriMesh:
     """A triangle surface in millimetres.
@@ -131,8 +144,14 @@ class TriMesh:
         # lexicographic order, so this is np.unique(sorted pairs, axis=0) (same rows, same
         # order) at a 1-D sort's cost (axis=0 sorts structured rows: 4x slower)
         n = np.int64(max(self.n_vertices, 1))
-        key = np.unique(np.minimum(e[:, 0], e[:, 1]) * n + np.maximum(e[:, 0], e[:, 1]))
+        key = unique_ints(np.minimum(e[:, 0], e[:, 1]) * n + np.maximum(e[:, 0], e[:, 1]))
         return np.column_stack([key // n, key % n]).astype(self.faces.dtype, copy=False)
+
+    @cached_property
+    def median_edge_mm(self) -> np.float64:
+        """Median length of the unique edges, mm (the femoral field's spacing reads it)."""
+        e = self.edges_unique
+        return np.median(np.linalg.norm(self.vertices[e[:, 0]] - self.vertices[e[:, 1]], axis=1))
 
     @cached_property
     def is_watertight_oriented(self) -> bool:

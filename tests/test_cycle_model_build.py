@@ -71,3 +71,38 @@ def test_footprint_triangulation_is_cached_read_only_and_equal_to_a_fresh_one():
     assert np.array_equal(i1.faces[:n_top], i2.faces[:n_top])
     assert i2.vertices[:, 2].max() == pytest.approx(9.0)
     assert i1.vertices[:, 2].max() == pytest.approx(8.0)
+
+
+def test_footprint_radius_reads_the_tray_faces_centroids_only():
+    """footprint_radius_mm averages the tray side's centroids computed for those faces
+    alone: the same bits as TriMesh.face_centroids' rows (the old code), on a dished and a
+    unicompartmental insert about two axes."""
+    inserts = [
+        parametric.flat_insert(edge_length_mm=1.5).mesh,
+        parametric.unicompartmental_insert(edge_length_mm=2.0).mesh,
+    ]
+    for mesh in inserts:
+        for axis in ([0.0, 0.0], [3.7, -12.25]):
+            fresh = TriMesh(vertices=mesh.vertices, faces=mesh.faces)
+            down = fresh.face_normals[:, 2] < cycle.TRAY_SIDE_NORMAL_Z
+            assert down.any()
+            area = fresh.face_areas[down]
+            r = np.linalg.norm(fresh.face_centroids[down, :2] - np.asarray(axis), axis=1)
+            ref = float((area * r).sum() / area.sum())
+            got = cycle.footprint_radius_mm(
+                TriMesh(vertices=mesh.vertices, faces=mesh.faces), axis_xy_mm=axis
+            )
+            assert np.float64(got).tobytes() == np.float64(ref).tobytes()
+
+
+def test_field_spacing_kept_on_the_meshes(femur):
+    """field_spacing_mm reads TriMesh.median_edge_mm: computed once per mesh object, equal
+    to the old formula over edges_unique."""
+    insert = parametric.flat_insert(edge_length_mm=1.5).mesh
+    ref = []
+    for m in (femur, insert):
+        e = m.edges_unique
+        ref.append(np.median(np.linalg.norm(m.vertices[e[:, 0]] - m.vertices[e[:, 1]], axis=1)))
+    expected = float(np.clip(min(ref) / 4.0, 0.1, 0.5))
+    assert cycle.field_spacing_mm(femur, insert) == expected
+    assert "median_edge_mm" in vars(femur) and "median_edge_mm" in vars(insert)

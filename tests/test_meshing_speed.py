@@ -85,3 +85,61 @@ def test_footprint_interior_equals_the_unbounded_query(ml, ap, h):
     ref = _footprint_reference(ml, ap, h)
     assert interior.shape == ref.shape and np.array_equal(interior, ref)
     assert len(ref) > 100
+
+
+# ---- session 7 ---------------------------------------------------------------------------
+@pytest.mark.parametrize("dtype", [np.int64, np.int32])
+def test_unique_ints_is_np_unique(dtype):
+    from meshing.surface import unique_ints
+
+    rng = np.random.default_rng(7)
+    for size in (0, 1, 2, 5, 1000, 70000):
+        a = rng.integers(-50, rng.integers(1, 100000), size=size).astype(dtype)
+        for arr in (a, a.reshape(-1, 1) if size else a, np.sort(a)):
+            ref = np.unique(arr)
+            got = unique_ints(arr)
+            assert got.dtype == ref.dtype and np.array_equal(got, ref)
+    faces = np.asarray(parametric.flat_insert(edge_length_mm=1.5).mesh.faces)
+    assert np.array_equal(unique_ints(faces[::3]), np.unique(faces[::3]))
+
+
+def test_median_edge_is_the_old_spacing_formula():
+    for mesh in [parametric.flat_insert(edge_length_mm=1.5).mesh, *_soups()[:5]]:
+        e = _edges_unique_reference(mesh)
+        ref = np.median(np.linalg.norm(mesh.vertices[e[:, 0]] - mesh.vertices[e[:, 1]], axis=1))
+        assert mesh.median_edge_mm.tobytes() == ref.tobytes()
+
+
+def test_single_hit_locations_with_rays_parallel_to_faces():
+    """The cast's fast path (no ray nearly parallel to its face: nothing selected) and the
+    selecting path give trimesh's planes_lines arithmetic: the reference written out."""
+    from meshing.raycast import _PARALLEL, EmbreeIntersector, _diagonal_dot, _unitize
+
+    mesh = parametric.flat_insert(edge_length_mm=1.5).mesh
+    caster = EmbreeIntersector(mesh.vertices, mesh.faces)
+    rng = np.random.default_rng(3)
+    lo, hi = mesh.vertices.min(axis=0), mesh.vertices.max(axis=0)
+    origins = rng.uniform(lo - 5.0, hi + 5.0, size=(4000, 3))
+    directions = rng.normal(size=(4000, 3))
+    # grazing rays along faces' planes from their centroids: some hit with |d.n| tiny
+    c = mesh.face_centroids[:500]
+    n = mesh.face_normals[:500]
+    along = np.cross(n, rng.normal(size=(500, 3)))
+    origins = np.vstack([origins, c - 3.0 * along])
+    directions = np.vstack([directions, along + 1e-7 * n])
+    for o, d in ((origins[:4000], directions[:4000]), (origins, directions)):
+        tri, ray, loc = caster.intersects_id(o, d, multiple_hits=False, return_locations=True)
+        q = caster._run(o, _unitize(d))
+        hit_rays = np.flatnonzero(q != -1)
+        hit_tris = q[hit_rays]
+        po, pn = caster._plane_data()
+        du = _unitize(d)[hit_rays]
+        pdir = _diagonal_dot(du, pn[hit_tris])
+        valid = np.abs(pdir) > _PARALLEL
+        dist = np.divide(
+            _diagonal_dot(po[hit_tris] - o[hit_rays], pn[hit_tris])[valid], pdir[valid]
+        )
+        ref = du[valid] * dist.reshape((-1, 1))
+        ref += o[hit_rays][valid]
+        assert np.array_equal(tri, hit_tris[valid]) and np.array_equal(ray, hit_rays[valid])
+        assert loc.tobytes() == ref.tobytes()
