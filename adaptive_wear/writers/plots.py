@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.backends.backend_agg import FigureCanvasAgg, RendererAgg, get_hinting_flag
 from matplotlib.collections import LineCollection
 from matplotlib.figure import Figure
 from matplotlib.ticker import MaxNLocator
@@ -66,11 +66,95 @@ def _wrapped(title: str, width: int = TITLE_WIDTH) -> str:
     return "\n".join(textwrap.wrap(title, width)) if len(title) > width else title
 
 
+class _TextRenderer(RendererAgg):
+    """Agg renderer that draws each plain text as one bitmap, kept for reuse (issue 15).
+
+    matplotlib 3.11 renders a text glyph by glyph: one FreeType render at the glyph's
+    subpixel position and one composite per glyph (5,300 glyphs, a third of the panel
+    figure's CPU time), after laying the string out again (FreeType and HarfBuzz load
+    every glyph: about 0.1 ms a character). Here FreeType lays the string out and renders
+    all its glyphs into one bitmap, composited once at the text's whole-pixel place:
+    matplotlib 3.10's way of drawing a text. The same text, font, size, colour, angle and
+    place; the glyphs sit on whole pixels within the string instead of at their subpixel
+    positions, so the pixels differ slightly (ink box within a pixel, total ink within a
+    few per cent: tests/test_plots_text.py). The bitmap does not depend on where the text
+    goes, so it is kept (:data:`_TEXT_CACHE`, keyed by the font's properties, the dpi, the
+    string, the hinting and antialiasing) with the extent the layout measures: a case
+    name written in 11 panels, the axis labels and the tick labels are laid out once per
+    process. Mathtext goes to matplotlib's own path; so does any text when this private
+    API of matplotlib's is missing (another version).
+    """
+
+    def _bitmap(self, s: str, prop, antialiased: bool):
+        """(image, x offset, y offset, descent, width, height) of ``s``, pixels."""
+        key = (
+            tuple(prop.get_family()), prop.get_style(), prop.get_variant(),
+            prop.get_weight(), prop.get_stretch(), prop.get_size_in_points(),
+            prop.get_file(), self.dpi, s, get_hinting_flag(), bool(antialiased),
+        )  # fmt: skip
+        hit = _TEXT_CACHE.get(key)
+        if hit is not None:
+            return hit
+        font = self._prepare_font(prop)
+        font.set_text(s, 0.0, flags=get_hinting_flag())
+        font.draw_glyphs_to_bitmap(antialiased=bool(antialiased))
+        w, h = font.get_width_height()
+        xo, yo = font.get_bitmap_offset()
+        # a copy: the font's own buffer is reused by its next text (draw_text_image reads
+        # it only, but needs a writeable array)
+        image = np.array(font.get_image())
+        out = (image, xo / 64.0, yo / 64.0, font.get_descent() / 64.0, w / 64.0, h / 64.0)
+        if len(_TEXT_CACHE) >= _TEXT_CACHE_SIZE:
+            _TEXT_CACHE.clear()
+        _TEXT_CACHE[key] = out
+        return out
+
+    def draw_text(self, gc, x, y, s, prop, angle, ismath=False, mtext=None):
+        if ismath or not _FAST_TEXT:
+            return super().draw_text(gc, x, y, s, prop, angle, ismath=ismath, mtext=mtext)
+        try:
+            image, xo, yo, descent, _, _ = self._bitmap(s, prop, gc.get_antialiased())
+        except (AttributeError, TypeError):
+            return super().draw_text(gc, x, y, s, prop, angle, ismath=ismath, mtext=mtext)
+        # the bitmap's offset and the descent, turned with the text (as matplotlib 3.10)
+        xd = descent * math.sin(math.radians(angle))
+        yd = descent * math.cos(math.radians(angle))
+        self._renderer.draw_text_image(image, round(x + xo + xd), round(y + yo + yd) + 1, angle, gc)
+
+    def get_text_width_height_descent(self, s, prop, ismath):
+        if ismath or not _FAST_TEXT:
+            return super().get_text_width_height_descent(s, prop, ismath)
+        try:
+            _, _, _, descent, w, h = self._bitmap(s, prop, True)
+        except (AttributeError, TypeError):
+            return super().get_text_width_height_descent(s, prop, ismath)
+        return w, h, descent
+
+
+#: (font properties, dpi, string, hinting, antialiased) -> a text's bitmap and extent
+_TEXT_CACHE: dict = {}
+_TEXT_CACHE_SIZE = 4096
+#: draw plain texts as one bitmap each (:class:`_TextRenderer`); False: glyph by glyph
+_FAST_TEXT = True
+
+
+class _Canvas(FigureCanvasAgg):
+    """The Agg canvas with :class:`_TextRenderer` (same size, dpi and reuse rule)."""
+
+    def get_renderer(self):
+        w, h = self.get_width_height(physical=True)
+        key = w, h, self.figure.dpi
+        if self._lastKey != key:
+            self.renderer = _TextRenderer(w, h, self.figure.dpi)
+            self._lastKey = key
+        return self.renderer
+
+
 def _figure(figsize=(6.4, 4.8), *, layout: str | None = "constrained") -> Figure:
-    """A figure on the Agg canvas; ``layout=None`` for figures placed by hand (the
-    constrained layout measures every text of the figure, repeatedly)."""
+    """A figure on the Agg canvas (:class:`_Canvas`); ``layout=None`` for figures placed
+    by hand (the constrained layout measures every text of the figure, repeatedly)."""
     fig = Figure(figsize=figsize, layout=layout)
-    FigureCanvasAgg(fig)
+    _Canvas(fig)
     return fig
 
 
@@ -314,10 +398,12 @@ def _draw_predicted_vs_measured(
     title: str,
     quantity: str,
     holdout: Mapping[str, Any] | None = None,
+    legend: bool = True,
 ) -> None:
     """One log-log panel: points with measured SD (x) and predicted interval (y) bars,
     labels, the 1:1 line and the factor-2 band. Points that a log axis cannot show
-    (non-positive or missing) are counted in the title."""
+    (non-positive or missing) are counted in the title. legend : draw the legend of the
+    panel (:func:`_legend_entries` says what it lists)."""
     sets = [("fitted", measured, predicted, low, high, sd, labels, "o", "C0")]
     if holdout is not None and len(holdout.get("measured", ())):
         hm = _vector("holdout measured", holdout["measured"])
@@ -387,7 +473,8 @@ def _draw_predicted_vs_measured(
     ax.set_xlabel(f"measured {quantity}")
     ax.set_ylabel(f"predicted {quantity}")
     ax.grid(True, which="major", alpha=0.3)
-    ax.legend(loc="upper left", fontsize=6)
+    if legend:
+        ax.legend(loc="upper left", fontsize=6)
     extra = f"\n{hidden} point(s) not positive, not shown" if hidden else ""
     # y given: the title sits on the axes (no ticks on top), without matplotlib's automatic
     # placement, which measures the axis' ticks at every draw
@@ -445,6 +532,27 @@ def _pvm_title(law: str, n: int, r2: float, loo_r2: float | None, note: str | No
     if loo_r2 is not None:
         stats = f"LOO R$^2$ = {_fmt(loo_r2, '.3f')}, in sample {stats}"
     return "\n".join([head, stats] + ([note] if note else []))
+
+
+def _legend_entries(p: Mapping[str, Any]) -> tuple[str, ...]:
+    """The entries of a panel's legend (as _draw_predicted_vs_measured draws them): each
+    point set with a point a log axis can show, then the 1:1 and factor-2 lines."""
+    mx = _vector("measured", p["measured"])
+    sets = ["fitted"] if _positive(mx, _vector("predicted", p["predicted"], len(mx))).any() else []
+    ho = p.get("holdout")
+    if ho is not None and len(ho.get("measured", ())):
+        hm = _vector("holdout measured", ho["measured"])
+        if _positive(hm, _vector("holdout predicted", ho["predicted"], len(hm))).any():
+            sets.append("held out (predicted)")
+    return (*sets, "1:1", "x2 and /2")
+
+
+def _panel_legends(panels: Sequence[Mapping[str, Any]]) -> list[bool]:
+    """Which panels draw a legend: the first, and any whose entries differ from the
+    first's (issue 15: the library's 11 panels had 11 copies of one legend, a sixth of the
+    figure's CPU time; each panel still has its legend's entries explained)."""
+    entries = [_legend_entries(p) for p in panels]
+    return [k == 0 or e != entries[0] for k, e in enumerate(entries)]
 
 
 def _panel_title_lines(p: Mapping[str, Any]) -> int:
@@ -523,6 +631,7 @@ def _panels_figure(panels, title: str, quantity: str, part: int | None = None):
         x0 = c * cell_w + left
         y0 = height - head_h - (r + 1) * cell_h + bottom
         axes[k] = fig.add_axes((x0 / width, y0 / height, box / width, box / height))
+    legends = _panel_legends(panels)
     for k, p in enumerate(panels):
         if k not in axes:
             continue
@@ -540,7 +649,7 @@ def _panels_figure(panels, title: str, quantity: str, part: int | None = None):
             ax, measured=mx, predicted=_vector("predicted", p["predicted"], n),
             low=opt("low"), high=opt("high"), sd=opt("sd"), labels=labels,
             title=f"{p['law']}\n{p.get('subtitle', '')}".strip(), quantity=quantity,
-            holdout=p.get("holdout"),
+            holdout=p.get("holdout"), legend=legends[k],
         )  # fmt: skip
     for k, ax in axes.items():
         if k >= len(panels):
