@@ -29,10 +29,6 @@ def friction(x, n, pa, rot, org, rot0, org0, mu, eps_mm, gen, k):  # pragma: no 
     for i in range(3):
         for j in range(3):
             a[i, j] = rot0[i, 0] * rot[j, 0] + rot0[i, 1] * rot[j, 1] + rot0[i, 2] * rot[j, 2]
-    for i in range(6):
-        gen[i] = 0.0
-        for j in range(6):
-            k[i, j] = 0.0
     # per node in scalars (the 3 x 3 blocks as locals, not small arrays: LLVM keeps them
     # in registers), the operations and their order as in the loops they unroll
     a00, a01, a02 = a[0, 0], a[0, 1], a[0, 2]
@@ -40,6 +36,16 @@ def friction(x, n, pa, rot, org, rot0, org0, mu, eps_mm, gen, k):  # pragma: no 
     a20, a21, a22 = a[2, 0], a[2, 1], a[2, 2]
     o0, o1, o2 = org[0], org[1], org[2]
     b0, b1, b2 = org0[0], org0[1], org0[2]  # the previous origin
+    # the 6 + 36 running sums in locals (registers), each formed as before: 0.0, then one
+    # term per node in node order (k's entries as array stores cost a load and a store a
+    # term: about half of the loop's time)
+    g0 = g1 = g2 = g3 = g4 = g5 = 0.0
+    k00 = k01 = k02 = k03 = k04 = k05 = 0.0
+    k10 = k11 = k12 = k13 = k14 = k15 = 0.0
+    k20 = k21 = k22 = k23 = k24 = k25 = 0.0
+    k30 = k31 = k32 = k33 = k34 = k35 = 0.0
+    k40 = k41 = k42 = k43 = k44 = k45 = 0.0
+    k50 = k51 = k52 = k53 = k54 = k55 = 0.0
     for m in range(x.shape[0]):
         x0, x1, x2 = x[m, 0], x[m, 1], x[m, 2]
         n0, n1, n2 = n[m, 0], n[m, 1], n[m, 2]
@@ -57,12 +63,12 @@ def friction(x, n, pa, rot, org, rot0, org0, mu, eps_mm, gen, k):  # pragma: no 
         size = math.sqrt(v0 * v0 + v1 * v1 + v2 * v2 + eps_mm * eps_mm)
         c = -mu * pa[m] / size
         lx, ly, lz = c * v0, c * v1, c * v2
-        gen[0] += lx
-        gen[1] += ly
-        gen[2] += lz
-        gen[3] += r1 * lz - r2 * ly
-        gen[4] += r2 * lx - r0 * lz
-        gen[5] += r0 * ly - r1 * lx
+        g0 += lx
+        g1 += ly
+        g2 += lz
+        g3 += r1 * lz - r2 * ly
+        g4 += r2 * lx - r0 * lz
+        g5 += r0 * ly - r1 * lx
         # c D, D = I - n n^T - u u^T with u = v / size (the same quotients, three of them)
         u0, u1, u2 = v0 / size, v1 / size, v2 / size
         # then [r]x c D, and [c D; [r]x c D] [I, -[r']x]: a row w times [r']x is
@@ -85,42 +91,84 @@ def friction(x, n, pa, rot, org, rot0, org0, mu, eps_mm, gen, k):  # pragma: no 
         p02 = r1 * d22 - r2 * d12
         p12 = r2 * d02 - r0 * d22
         p22 = r0 * d12 - r1 * d02
-        k[0, 0] += d00
-        k[3, 0] += p00
-        k[0, 1] += d01
-        k[3, 1] += p01
-        k[0, 2] += d02
-        k[3, 2] += p02
-        k[0, 3] -= d01 * rp2 - d02 * rp1
-        k[0, 4] -= d02 * rp0 - d00 * rp2
-        k[0, 5] -= d00 * rp1 - d01 * rp0
-        k[3, 3] -= p01 * rp2 - p02 * rp1
-        k[3, 4] -= p02 * rp0 - p00 * rp2
-        k[3, 5] -= p00 * rp1 - p01 * rp0
-        k[1, 0] += d10
-        k[4, 0] += p10
-        k[1, 1] += d11
-        k[4, 1] += p11
-        k[1, 2] += d12
-        k[4, 2] += p12
-        k[1, 3] -= d11 * rp2 - d12 * rp1
-        k[1, 4] -= d12 * rp0 - d10 * rp2
-        k[1, 5] -= d10 * rp1 - d11 * rp0
-        k[4, 3] -= p11 * rp2 - p12 * rp1
-        k[4, 4] -= p12 * rp0 - p10 * rp2
-        k[4, 5] -= p10 * rp1 - p11 * rp0
-        k[2, 0] += d20
-        k[5, 0] += p20
-        k[2, 1] += d21
-        k[5, 1] += p21
-        k[2, 2] += d22
-        k[5, 2] += p22
-        k[2, 3] -= d21 * rp2 - d22 * rp1
-        k[2, 4] -= d22 * rp0 - d20 * rp2
-        k[2, 5] -= d20 * rp1 - d21 * rp0
-        k[5, 3] -= p21 * rp2 - p22 * rp1
-        k[5, 4] -= p22 * rp0 - p20 * rp2
-        k[5, 5] -= p20 * rp1 - p21 * rp0
+        k00 += d00
+        k30 += p00
+        k01 += d01
+        k31 += p01
+        k02 += d02
+        k32 += p02
+        k03 -= d01 * rp2 - d02 * rp1
+        k04 -= d02 * rp0 - d00 * rp2
+        k05 -= d00 * rp1 - d01 * rp0
+        k33 -= p01 * rp2 - p02 * rp1
+        k34 -= p02 * rp0 - p00 * rp2
+        k35 -= p00 * rp1 - p01 * rp0
+        k10 += d10
+        k40 += p10
+        k11 += d11
+        k41 += p11
+        k12 += d12
+        k42 += p12
+        k13 -= d11 * rp2 - d12 * rp1
+        k14 -= d12 * rp0 - d10 * rp2
+        k15 -= d10 * rp1 - d11 * rp0
+        k43 -= p11 * rp2 - p12 * rp1
+        k44 -= p12 * rp0 - p10 * rp2
+        k45 -= p10 * rp1 - p11 * rp0
+        k20 += d20
+        k50 += p20
+        k21 += d21
+        k51 += p21
+        k22 += d22
+        k52 += p22
+        k23 -= d21 * rp2 - d22 * rp1
+        k24 -= d22 * rp0 - d20 * rp2
+        k25 -= d20 * rp1 - d21 * rp0
+        k53 -= p21 * rp2 - p22 * rp1
+        k54 -= p22 * rp0 - p20 * rp2
+        k55 -= p20 * rp1 - p21 * rp0
+    gen[0] = g0
+    gen[1] = g1
+    gen[2] = g2
+    gen[3] = g3
+    gen[4] = g4
+    gen[5] = g5
+    k[0, 0] = k00
+    k[0, 1] = k01
+    k[0, 2] = k02
+    k[0, 3] = k03
+    k[0, 4] = k04
+    k[0, 5] = k05
+    k[1, 0] = k10
+    k[1, 1] = k11
+    k[1, 2] = k12
+    k[1, 3] = k13
+    k[1, 4] = k14
+    k[1, 5] = k15
+    k[2, 0] = k20
+    k[2, 1] = k21
+    k[2, 2] = k22
+    k[2, 3] = k23
+    k[2, 4] = k24
+    k[2, 5] = k25
+    k[3, 0] = k30
+    k[3, 1] = k31
+    k[3, 2] = k32
+    k[3, 3] = k33
+    k[3, 4] = k34
+    k[3, 5] = k35
+    k[4, 0] = k40
+    k[4, 1] = k41
+    k[4, 2] = k42
+    k[4, 3] = k43
+    k[4, 4] = k44
+    k[4, 5] = k45
+    k[5, 0] = k50
+    k[5, 1] = k51
+    k[5, 2] = k52
+    k[5, 3] = k53
+    k[5, 4] = k54
+    k[5, 5] = k55
     # the columns times A (the slip of the point now at x is turned back by A)
     t = np.empty(3)
     for i in range(6):
@@ -147,13 +195,12 @@ def force(x, n, pa, rot, org, rot0, org0, mu, eps_mm, gen):  # pragma: no cover 
     for i in range(3):
         for j in range(3):
             a[i, j] = rot0[i, 0] * rot[j, 0] + rot0[i, 1] * rot[j, 1] + rot0[i, 2] * rot[j, 2]
-    for i in range(6):
-        gen[i] = 0.0
     a00, a01, a02 = a[0, 0], a[0, 1], a[0, 2]
     a10, a11, a12 = a[1, 0], a[1, 1], a[1, 2]
     a20, a21, a22 = a[2, 0], a[2, 1], a[2, 2]
     o0, o1, o2 = org[0], org[1], org[2]
     b0, b1, b2 = org0[0], org0[1], org0[2]
+    g0 = g1 = g2 = g3 = g4 = g5 = 0.0  # the running sums in registers, as in friction
     for m in range(x.shape[0]):
         x0, x1, x2 = x[m, 0], x[m, 1], x[m, 2]
         n0, n1, n2 = n[m, 0], n[m, 1], n[m, 2]
@@ -171,12 +218,18 @@ def force(x, n, pa, rot, org, rot0, org0, mu, eps_mm, gen):  # pragma: no cover 
         size = math.sqrt(v0 * v0 + v1 * v1 + v2 * v2 + eps_mm * eps_mm)
         c = -mu * pa[m] / size
         lx, ly, lz = c * v0, c * v1, c * v2
-        gen[0] += lx
-        gen[1] += ly
-        gen[2] += lz
-        gen[3] += r1 * lz - r2 * ly
-        gen[4] += r2 * lx - r0 * lz
-        gen[5] += r0 * ly - r1 * lx
+        g0 += lx
+        g1 += ly
+        g2 += lz
+        g3 += r1 * lz - r2 * ly
+        g4 += r2 * lx - r0 * lz
+        g5 += r0 * ly - r1 * lx
+    gen[0] = g0
+    gen[1] = g1
+    gen[2] = g2
+    gen[3] = g3
+    gen[4] = g4
+    gen[5] = g5
 
 
 @_njit
