@@ -904,6 +904,98 @@ def _radix_sort(a, n):
         a[:] = tmp
 
 
+#: Nodes queued by ``_band`` for the gap at the rough angle, their field corners fetched
+#: ahead (``_prefetch``), before ``_drain`` reads them.
+QUEUE_NODES = 64
+
+
+if numba is not None:
+    from llvmlite import ir as _ir
+    from numba.core import cgutils as _cgutils
+    from numba.extending import intrinsic as _intrinsic
+
+    @_intrinsic
+    def _prefetch(typingctx, arr, idx):
+        """Hint the cache to fetch arr[idx] (LLVM's prefetch: read, keep, data); no effect
+        on any value."""
+        sig = numba.types.void(arr, idx)
+
+        def codegen(context, builder, signature, args):
+            aryty = signature.args[0]
+            ary = context.make_array(aryty)(context, builder, args[0])
+            ptr = _cgutils.get_item_pointer(
+                context, builder, aryty, ary, [args[1]], wraparound=False
+            )
+            i8p = _ir.IntType(8).as_pointer()
+            i32 = _ir.IntType(32)
+            fnty = _ir.FunctionType(_ir.VoidType(), [i8p, i32, i32, i32])
+            fn = _cgutils.get_or_insert_function(builder.module, fnty, "llvm.prefetch.p0i8")
+            builder.call(fn, [builder.bitcast(ptr, i8p), i32(0), i32(3), i32(1)])
+            return context.get_dummy_value()
+
+        return sig, codegen
+
+else:  # pragma: no cover
+
+    def _prefetch(arr, idx):
+        return None
+
+
+@_njit_inline
+def _exact_below(py, pz, fx, ix, rho, flat, row, lay, t0, st, nt, margin):
+    """The exact test of ``_band``: is the bilinear gap at the node (libm's atan2) below
+    margin? (False off the padded grid in theta.)"""
+    th = math.atan2(-py, -pz)
+    ft = (th - t0) * st
+    if not ((ft >= -lay) and (ft < nt - 1 + lay)):
+        return False
+    it = math.floor(ft)
+    base = (ix + lay) * row + (int(it) + lay)
+    r00 = flat[base]
+    r01 = flat[base + 1]
+    r10 = flat[base + row]
+    r11 = flat[base + row + 1]
+    u = fx - ix
+    w = ft - it
+    a = r00 + u * (r10 - r00)
+    b = r01 + u * (r11 - r01)
+    return rho - (a + w * (b - a)) < margin
+
+
+@_njit
+def _drain(q_int, q_flt, queued, flat, row, lay, t0, st, nt, margin, order, out, count):
+    """The queued nodes of ``_band``: accepted or rejected by the gap at the rough angle
+    within its spread (none: spread < 0), else the exact test. Returns (count, exact
+    tests). q_int (QUEUE_NODES, 3): node position in the index, the rough angle's cell
+    (flat index), ix; q_flt (QUEUE_NODES, 7): the cell fractions u, w at the rough angle,
+    rho, the spread, py, pz, fx."""
+    exact = 0
+    for k in range(queued):
+        base = q_int[k, 1]
+        u = q_flt[k, 0]
+        w = q_flt[k, 1]
+        rho = q_flt[k, 2]
+        spread = q_flt[k, 3]
+        if spread >= 0.0:
+            a = flat[base] + u * (flat[base + row] - flat[base])
+            b = flat[base + 1] + u * (flat[base + row + 1] - flat[base + 1])
+            g_rough = rho - (a + w * (b - a))
+            if g_rough - spread >= margin:
+                continue
+            if g_rough + spread < margin:
+                out[count] = order[q_int[k, 0]]
+                count += 1
+                continue
+        exact += 1
+        fx = q_flt[k, 6]
+        if _exact_below(
+            q_flt[k, 4], q_flt[k, 5], fx, q_int[k, 2], rho, flat, row, lay, t0, st, nt, margin
+        ):
+            out[count] = order[q_int[k, 0]]
+            count += 1
+    return count, exact
+
+
 @_njit
 def _band(
     spos,
@@ -968,6 +1060,9 @@ def _band(
     count = 0
     visited = 0
     exact = 0
+    q_int = np.empty((QUEUE_NODES, 3), dtype=np.int64)
+    q_flt = np.empty((QUEUE_NODES, 7))
+    queued = 0
     for leaf in range(leaf_ball.shape[0]):
         if not keep_leaf[leaf]:
             continue
@@ -976,6 +1071,7 @@ def _band(
         r_c, slope_x, slope_t = local_leaf[leaf, 0], local_leaf[leaf, 1], local_leaf[leaf, 2]
         x_c, th_c = local_leaf[leaf, 3], local_leaf[leaf, 4]
         sloped = not np.isnan(r_c)
+        spread = slope_t * ROUGH_ATAN2_ERROR_RAD + BALL_SLACK_MM if sloped else -1.0
         for s in range(leaf_start[leaf], leaf_start[leaf + 1]):
             a0 = spos[s, 0] - org[0]
             a1 = spos[s, 1] - org[1]
@@ -1005,42 +1101,48 @@ def _band(
                 bound = max(tilemax[tx, (lo + lay) // TILE], tilemax[tx, (hi + lay) // TILE])
                 if rho - bound >= margin:
                     continue
-                if sloped:
-                    # the gap at the rough angle is within slope_t ROUGH_ATAN2_ERROR_RAD of
-                    # the exact one (the field is continuous over the leaf's reach, which
-                    # holds both angles): only nodes that close to the margin need atan2
-                    it = math.floor(ft_rough)
-                    base = (ix + lay) * row + (int(it) + lay)
-                    u = fx - ix
-                    w = ft_rough - it
-                    a = flat[base] + u * (flat[base + row] - flat[base])
-                    b = flat[base + 1] + u * (flat[base + row + 1] - flat[base + 1])
-                    g_rough = rho - (a + w * (b - a))
-                    spread = slope_t * ROUGH_ATAN2_ERROR_RAD + BALL_SLACK_MM
-                    if g_rough - spread >= margin:
-                        continue
-                    if g_rough + spread < margin:
-                        out[count] = order[s]
-                        count += 1
-                        continue
-            exact += 1
-            th = math.atan2(-py, -pz)
-            ft = (th - t0) * st
-            if not ((ft >= -lay) and (ft < nt - 1 + lay)):
+                # The node is queued for the field's reads (``_drain``), its corners at the
+                # rough angle fetched ahead (the exact angle's cell is the same or next
+                # one): in the cycle the field is out of the cache (the evaluations run in
+                # between) and a queue of independent reads overlaps the misses, where a
+                # read per node behind its branches did not (0.3-0.4 ms of a 1 ms search
+                # at 10k nodes). In leaves over a continuous stretch of field the gap at
+                # the rough angle is within slope_t ROUGH_ATAN2_ERROR_RAD of the exact one
+                # (the field is continuous over the leaf's reach, which holds both
+                # angles): only nodes that close to the margin need atan2; elsewhere
+                # (spread -1) every node does.
+                it = math.floor(ft_rough)
+                base = (ix + lay) * row + (int(it) + lay)
+                _prefetch(flat, base)
+                _prefetch(flat, base + row)
+                q_int[queued, 0] = s
+                q_int[queued, 1] = base
+                q_int[queued, 2] = ix
+                q_flt[queued, 0] = fx - ix
+                q_flt[queued, 1] = ft_rough - it
+                q_flt[queued, 2] = rho
+                q_flt[queued, 3] = spread
+                q_flt[queued, 4] = py
+                q_flt[queued, 5] = pz
+                q_flt[queued, 6] = fx
+                queued += 1
+                if queued == QUEUE_NODES:
+                    count, extra = _drain(
+                        q_int, q_flt, queued, flat, row, lay, t0, st, nt, margin, order, out,
+                        count,
+                    )  # fmt: skip
+                    exact += extra
+                    queued = 0
                 continue
-            it = math.floor(ft)
-            base = (ix + lay) * row + (int(it) + lay)
-            r00 = flat[base]
-            r01 = flat[base + 1]
-            r10 = flat[base + row]
-            r11 = flat[base + row + 1]
-            u = fx - ix
-            w = ft - it
-            a = r00 + u * (r10 - r00)
-            b = r01 + u * (r11 - r01)
-            if rho - (a + w * (b - a)) < margin:
+            exact += 1
+            if _exact_below(py, pz, fx, ix, rho, flat, row, lay, t0, st, nt, margin):
                 out[count] = order[s]
                 count += 1
+    if queued:
+        count, extra = _drain(
+            q_int, q_flt, queued, flat, row, lay, t0, st, nt, margin, order, out, count
+        )
+        exact += extra
     counts[0] = visited
     counts[1] = leaves
     counts[2] = n_blocks
@@ -1463,18 +1565,131 @@ def _pyramid(cells: np.ndarray):
     return np.ascontiguousarray(low), offsets, shapes
 
 
+@_njit
+def _balls_of(spos, starts, out):
+    """out (m, 4): centre (mm) and radius (mm) of a ball around each range of spos (n, 3).
+
+    starts : (m + 1,) range boundaries. The centre is the middle of the range's bounding
+    box, the radius the largest distance of its points from it (numpy's arithmetic of
+    ``_balls``: the same bits).
+    """
+    for j in range(starts.shape[0] - 1):
+        lo, hi = starts[j], starts[j + 1]
+        for a in range(3):
+            mn = spos[lo, a]
+            mx = spos[lo, a]
+            for s in range(lo + 1, hi):
+                mn = min(mn, spos[s, a])
+                mx = max(mx, spos[s, a])
+            out[j, a] = 0.5 * (mn + mx)
+        rad = 0.0
+        for s in range(lo, hi):
+            d0 = spos[s, 0] - out[j, 0]
+            d1 = spos[s, 1] - out[j, 1]
+            d2 = spos[s, 2] - out[j, 2]
+            rad = max(rad, math.sqrt(d0 * d0 + d1 * d1 + d2 * d2))
+        out[j, 3] = rad
+
+
 def _balls(spos: np.ndarray, starts: np.ndarray) -> np.ndarray:
     """(m, 4) centre (mm) and radius (mm) of a ball around each range of spos (n, 3).
 
     starts : (m + 1,) range boundaries. The centre is the middle of the range's bounding
     box, the radius the largest distance of its points from it.
     """
+    if AVAILABLE:
+        out = np.empty((len(starts) - 1, 4))
+        _balls_of(np.ascontiguousarray(spos, dtype=float), np.asarray(starts, np.int64), out)
+        return out
     heads = starts[:-1]
     centre = 0.5 * (
         np.minimum.reduceat(spos, heads, axis=0) + np.maximum.reduceat(spos, heads, axis=0)
     )
     dist = np.sqrt(((spos - np.repeat(centre, np.diff(starts), axis=0)) ** 2).sum(axis=1))
     return np.ascontiguousarray(np.column_stack([centre, np.maximum.reduceat(dist, heads)]))
+
+
+def _index_order_numpy(pos, side):
+    """(order (n,), leaf_start, block_start) of ``band_index``: nodes sorted by block (x,
+    y, z), then leaf (x, y, z) within it, ties in node order (``_index_order``'s order)."""
+    n = len(pos)
+    cell = np.floor(pos / side).astype(np.int64)
+    block = cell // BLOCK_LEAVES
+    # np.lexsort sorts by its last key first: blocks, then the leaves within a block
+    order = np.lexsort((cell[:, 2], cell[:, 1], cell[:, 0], block[:, 2], block[:, 1], block[:, 0]))
+    sc, sb = cell[order], block[order]
+    first = np.ones(n, dtype=bool)
+    first[1:] = (sc[1:] != sc[:-1]).any(axis=1)
+    leaf_start = np.append(np.flatnonzero(first), n).astype(np.int64)
+    lb = sb[leaf_start[:-1]]
+    first_leaf = np.ones(len(lb), dtype=bool)
+    first_leaf[1:] = (lb[1:] != lb[:-1]).any(axis=1)
+    block_start = np.append(np.flatnonzero(first_leaf), len(lb)).astype(np.int64)
+    return order.astype(np.int64), leaf_start, block_start
+
+
+@_njit
+def _index_order(pos, side):
+    """``_index_order_numpy`` compiled: one stable sort of a packed (block, leaf) key
+    (the order of its six-key lexsort) and the range boundaries in one pass."""
+    n = pos.shape[0]
+    cell = np.empty((n, 3), dtype=np.int64)
+    lo = np.full(3, np.iinfo(np.int64).max, dtype=np.int64)
+    hi = np.full(3, np.iinfo(np.int64).min, dtype=np.int64)
+    for i in range(n):
+        for a in range(3):
+            c = np.int64(math.floor(pos[i, a] / side))
+            cell[i, a] = c
+            b = c // BLOCK_LEAVES
+            lo[a] = min(lo[a], b)
+            hi[a] = max(hi[a], b)
+    key = np.empty(n, dtype=np.int64)
+    per = BLOCK_LEAVES * BLOCK_LEAVES * BLOCK_LEAVES
+    for i in range(n):
+        k = 0
+        for a in range(3):
+            k = k * (hi[a] - lo[a] + 1) + (cell[i, a] // BLOCK_LEAVES - lo[a])
+        sub = 0
+        for a in range(3):
+            sub = sub * BLOCK_LEAVES + (cell[i, a] - BLOCK_LEAVES * (cell[i, a] // BLOCK_LEAVES))
+        key[i] = k * per + sub
+    # a stable argsort as one radix sort of key * n + node (distinct values, so ties in
+    # node order): a few counting passes instead of numba's mergesort (1-2 ms at 10k)
+    top = 0
+    for i in range(n):
+        key[i] = key[i] * n + i
+        top = max(top, key[i])
+    _radix_sort(key, top + 1)
+    order = np.empty(n, dtype=np.int64)
+    for i in range(n):
+        order[i] = key[i] % n
+        key[i] //= n
+    leaf_start = np.empty(n + 1, dtype=np.int64)
+    block_start = np.empty(n + 1, dtype=np.int64)
+    leaves = 0
+    blocks = 0
+    for s in range(n):
+        k = key[s]
+        if s == 0 or k != key[s - 1]:
+            if s == 0 or k // per != key[s - 1] // per:
+                block_start[blocks] = leaves
+                blocks += 1
+            leaf_start[leaves] = s
+            leaves += 1
+    leaf_start[leaves] = n
+    block_start[blocks] = leaves
+    return order, leaf_start[: leaves + 1].copy(), block_start[: blocks + 1].copy()
+
+
+@_njit
+def _take_rows(a, rows, out):
+    """out[i] = a[rows[i]] for (n, 3) a (numpy's fancy indexing of rows: 40-50 µs for 1k
+    rows, a hundred times the copy)."""
+    for i in range(rows.shape[0]):
+        r = rows[i]
+        out[i, 0] = a[r, 0]
+        out[i, 1] = a[r, 1]
+        out[i, 2] = a[r, 2]
 
 
 def band_index(foundation) -> tuple:
@@ -1485,6 +1700,10 @@ def band_index(foundation) -> tuple:
     leaves ("blocks"); both carry a bounding ball. Returns (spos (n, 3) positions in index
     order, order (n,) their node indices, leaf_start (leaves + 1,), leaf_ball (leaves, 4),
     block_start (blocks + 1,) ranges of leaves, block_ball (blocks, 4)).
+
+    A cycle makes a new Foundation (``CycleModel.foundation``), so this runs once a cycle:
+    one stable argsort of a packed (block, leaf) key instead of a six-key lexsort (the same
+    order), and the balls in a compiled pass (5-8 ms -> about 1 ms at 10k nodes).
     """
     cached = getattr(foundation, "_band_index", None)
     pos = foundation.positions
@@ -1495,19 +1714,14 @@ def band_index(foundation) -> tuple:
     spacing = float(np.sqrt(np.median(areas))) if n else 1.0
     side = spacing * np.sqrt(LEAF_NODES) if spacing > 0 else 1.0
     # cells on a grid anchored at the origin: the leaves of a node do not depend on others
-    cell = np.floor(pos / side).astype(np.int64)
-    block = cell // BLOCK_LEAVES
-    # np.lexsort sorts by its last key first: blocks, then the leaves within a block
-    order = np.lexsort((cell[:, 2], cell[:, 1], cell[:, 0], block[:, 2], block[:, 1], block[:, 0]))
-    spos = np.ascontiguousarray(pos[order])
-    sc, sb = cell[order], block[order]
-    first = np.ones(n, dtype=bool)
-    first[1:] = (sc[1:] != sc[:-1]).any(axis=1)
-    leaf_start = np.append(np.flatnonzero(first), n).astype(np.int64)
-    lb = sb[leaf_start[:-1]]
-    first_leaf = np.ones(len(lb), dtype=bool)
-    first_leaf[1:] = (lb[1:] != lb[:-1]).any(axis=1)
-    block_start = np.append(np.flatnonzero(first_leaf), len(lb)).astype(np.int64)
+    if AVAILABLE and n:
+        cpos = np.ascontiguousarray(pos, dtype=float)
+        order, leaf_start, block_start = _index_order(cpos, side)
+        spos = np.empty((n, 3))
+        _take_rows(cpos, order, spos)
+    else:
+        order, leaf_start, block_start = _index_order_numpy(pos, side)
+        spos = np.ascontiguousarray(pos[order])
     if n:
         leaf_ball = _balls(spos, leaf_start)
         block_ball = _balls(spos, leaf_start[block_start])
@@ -1737,7 +1951,7 @@ def band_search(foundation, rotation, origin, margin_mm: float, *, counts: dict 
         leaf_ball,
         block_start,
         block_ball,
-        np.ascontiguousarray(rotation),
+        np.ascontiguousarray(rotation, dtype=float),
         np.ascontiguousarray(origin, dtype=float),
         float(margin_mm),
         flat,
@@ -1761,6 +1975,35 @@ def band_search(foundation, rotation, origin, margin_mm: float, *, counts: dict 
             exact_tests=int(tally[3]),
         )
     return found
+
+
+@_njit
+def _gather_nodes(index, positions, normals, areas, thickness, pos, nrm, area, thick):
+    for i in range(index.shape[0]):
+        j = index[i]
+        for a in range(3):
+            pos[i, a] = positions[j, a]
+            nrm[i, a] = normals[j, a]
+        area[i] = areas[j]
+        thick[i] = thickness[j]
+
+
+def gather(foundation, index) -> tuple:
+    """(positions (k, 3) mm, normals (k, 3), areas (k,) mm^2, thickness (k,) mm) of the
+    nodes ``index`` (k,): ``Foundation.nodes``' arrays in one compiled pass (numpy's fancy
+    indexing of (n, 3) rows took 40-50 µs for a 1k-node band, the copy a few)."""
+    index = np.ascontiguousarray(index, dtype=np.int64)
+    k = len(index)
+    out = (np.empty((k, 3)), np.empty((k, 3)), np.empty(k), np.empty(k))
+    _gather_nodes(
+        index,
+        np.ascontiguousarray(foundation.positions, dtype=float),
+        np.ascontiguousarray(foundation.normals, dtype=float),
+        np.ascontiguousarray(foundation.areas, dtype=float),
+        np.ascontiguousarray(foundation.thickness, dtype=float),
+        *out,
+    )
+    return out
 
 
 def pose(q, origin, medial_sign):

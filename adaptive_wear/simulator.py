@@ -1189,7 +1189,12 @@ class CycleSolver:
     def _candidates(self, q) -> NodeSet:
         self._candidates_pose = tuple(np.asarray(q, float).tolist())
         rot, org = pose_transform(q, self.origin_T, self.setup.medial_sign)
-        return self.foundation.nodes(self.foundation.candidates(rot, org, self.margin))
+        index = self.foundation.candidates(rot, org, self.margin)
+        if contact_kernel.enabled():
+            # Foundation.nodes' gathers in one compiled pass (numpy's row indexing cost
+            # 100-200 µs a call in the cycle at 10k nodes; the same values)
+            return NodeSet(index, *contact_kernel.gather(self.foundation, index))
+        return self.foundation.nodes(index)
 
     def _approach(self, q) -> np.ndarray:
         """Lower the femur until it just touches (no node in contact yet)."""
