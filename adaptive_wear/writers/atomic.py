@@ -4,6 +4,14 @@ A target is never half-written: the content goes to a temporary file in the same
 (``.<name>.tmp-<pid>-<k>[<suffix>]``, so ``os.replace`` stays on one file system and is
 atomic), and only a complete file is moved onto the target. If the writer raises, the
 temporary file is removed and the target (old content or absent) is left untouched.
+
+What a crash leaves (docs/outputs.md): each file's content is fsynced once, before its
+rename, so a target holds its old content (or is absent) or the whole new content, never
+part of it, after a killed process or a crashed machine. Files are renamed one at a time
+in the order they are written: a crash between two writes leaves the earlier files new and
+the later ones as they were (a job folder's manifest lists a file before the file is
+written, so a rerun cleans what a crash left). The folder is not fsynced: after a crash of
+the machine a rename of its last moments may be lost, leaving the old file whole.
 """
 
 from __future__ import annotations
@@ -105,11 +113,17 @@ def _fsync_file(path: Path) -> None:
 
 
 @contextlib.contextmanager
-def atomic_path(path: str | os.PathLike, *, keep_suffix: bool = True) -> Iterator[Path]:
+def atomic_path(
+    path: str | os.PathLike, *, keep_suffix: bool = True, synced: bool = False
+) -> Iterator[Path]:
     """Yield a temporary path next to ``path``; on success move it onto ``path``.
 
     keep_suffix : end the temporary name with the target's suffix (``.vtp``, ``.png``) for
         writers that choose the format from the file name.
+    synced : the body fsynced the temporary file itself (its content is on disk before
+        the rename); else it is fsynced here. One fsync per file either way: a second
+        one of the same, clean file cost 4 ms of wall per file on this shared machine's
+        disk (issue 15: about ten atomic writes per corroborate case).
 
     The caller must create the file at the yielded path. If the body raises (or does not
     create the file), the temporary file is removed, the exception propagates and the target
@@ -123,7 +137,8 @@ def atomic_path(path: str | os.PathLike, *, keep_suffix: bool = True) -> Iterato
         yield tmp
         if not tmp.exists():
             raise FileNotFoundError(f"writer did not create the temporary file {tmp} for {path}")
-        _fsync_file(tmp)
+        if not synced:
+            _fsync_file(tmp)
         _replace(tmp, path)
     except BaseException:
         with contextlib.suppress(FileNotFoundError):
@@ -147,7 +162,7 @@ def atomic_write(
 def write_text_atomic(path: str | os.PathLike, text: str, *, encoding: str = "utf-8") -> Path:
     """Write ``text`` to ``path`` atomically (newlines written as given)."""
     path = Path(path)
-    with atomic_path(path) as tmp:
+    with atomic_path(path, synced=True) as tmp:
         with open(tmp, "w", encoding=encoding, newline="") as fh:
             fh.write(text)
             fh.flush()
