@@ -50,7 +50,6 @@ from adaptive_wear.stage import Stage, advance, choose_block, initial_stage, vol
 from adaptive_wear.writers import (
     write_csv,
     write_json_atomic,
-    write_pvd,
     write_vtp,
     write_vtu,
 )
@@ -859,6 +858,8 @@ def _limit_to_wear_through(stage: Stage, depth_per_cycle, size: float, settings:
 
 
 def _write_tables(folder: Path, rows: list[dict]):
+    from adaptive_wear.writers import write_pvd  # its XML modules only where a .pvd is written
+
     write_csv(folder / "history.csv", rows)
     write_pvd(
         folder / "wear.pvd",

@@ -5,7 +5,7 @@
 
 Two trees are extracted with ``git archive``: ``new`` is ``--commit``, ``old`` the same
 commit with the files of the geometry and model-construction work (``BUILD_FILES``, issue
-15 session 6) taken from ``--baseline``, so the comparison isolates that work. Per tree and
+15 sessions 6 and 7) taken from ``--baseline``, so the comparison isolates that work. Per tree and
 round one fresh process (alternating old, new) imports the package, then per case: the
 first build and model of the process; three fresh builds and models with the session's
 caches cleared (cold: the femoral field and footprint cast again); two with them (warm).
@@ -29,6 +29,9 @@ BUILD_FILES = [
     "meshing/thickness.py",
     "meshing/parametric.py",
     "meshing/surface.py",
+    "meshing/raycast.py",  # session 7: the cast's copies
+    "meshing/articular.py",  # session 7: unique_ints
+    "adaptive_wear/splines.py",  # session 7: the profiles' interpolants (absent before)
     "adaptive_wear/geometry.py",
     "adaptive_wear/foundation.py",
     "adaptive_wear/cycle.py",
@@ -54,6 +57,7 @@ out = {"import": [time.perf_counter() - t0, time.process_time() - c0]}
 
 def clear():
     getattr(cycle, "_FIELDS", {}).clear()
+    getattr(cycle, "_STEP_INPUTS", {}).clear()
     getattr(parametric._footprint_triangulation, "cache_clear", lambda: None)()
 
 def one(case):
@@ -84,10 +88,11 @@ def extract(commit: str, dest: Path, baseline: str | None) -> None:
     subprocess.run(["tar", "-x", "-C", str(dest)], input=tar.stdout, check=True)
     if baseline:
         for f in BUILD_FILES:
-            old = subprocess.run(
-                ["git", "show", f"{baseline}:{f}"], cwd=ROOT, capture_output=True, check=True
-            )
-            (dest / f).write_bytes(old.stdout)
+            old = subprocess.run(["git", "show", f"{baseline}:{f}"], cwd=ROOT, capture_output=True)
+            if old.returncode:  # a file the baseline did not have
+                (dest / f).unlink(missing_ok=True)
+            else:
+                (dest / f).write_bytes(old.stdout)
 
 
 def run_tree(tree: Path, cases: list[str]) -> dict:

@@ -9,7 +9,8 @@
 - :mod:`.plots`: PNG figures: ``plot_history``, ``plot_wear_map``,
   ``plot_predicted_vs_measured``, ``plot_histogram``, ``plot_tornado``
 
-Plots import matplotlib on first use, so importing this package stays light.
+Plots import matplotlib on first use and the .pvd writer its XML modules, so importing this
+package stays light.
 """
 
 from __future__ import annotations
@@ -21,7 +22,6 @@ from adaptive_wear.writers.atomic import (
     write_json_atomic,
     write_text_atomic,
 )
-from adaptive_wear.writers.pvd import read_pvd, write_pvd
 from adaptive_wear.writers.tables import read_csv, write_csv
 from adaptive_wear.writers.vtp import read_vtp, write_vtp
 from adaptive_wear.writers.vtu import read_vtu, write_vtu
@@ -52,9 +52,19 @@ __all__ = [
 ]
 
 
+#: read_pvd and write_pvd are imported at first use: ``.pvd`` imports xml.sax.saxutils,
+#: which imports urllib.request, http.client, ssl and email (0.05 CPU s of every command's
+#: imports, issue 15) while only a long-term run writes a .pvd
+_PVD = ("read_pvd", "write_pvd")
+
+
 def __getattr__(name: str):
     if name in _PLOTS:
         from adaptive_wear.writers import plots
 
         return getattr(plots, name)
+    if name in _PVD:
+        from adaptive_wear.writers import pvd
+
+        return getattr(pvd, name)
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
