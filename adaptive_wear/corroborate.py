@@ -973,6 +973,16 @@ def _run_pinned(jobs, todo, geometry, n_workers, finished, cost=None):
     running: dict[int, int] = {}  # worker -> case index
     built: dict[int, bool] = {}  # case -> its worker built the geometry for it
     done: list[tuple[float, float, bool]] = []  # (cost, seconds, built) of finished cases
+    # workers yet to finish a case: a worker's first case also pays the process's one-time
+    # costs (numba's kernels loaded, modules imported: 1-3 s at load 8), which made the
+    # build estimate two to three times a build and left one core idle for the last 8
+    # cases of a held geometry (issue 15). The first cases (first_done) count only until
+    # a later case has built a geometry
+    fresh = set(range(n_workers))
+    first_done: list[tuple[float, float, bool]] = []
+
+    def estimates() -> list[tuple[float, float, bool]]:
+        return done if any(b for _, _, b in done) else done + first_done
 
     def give(w: int) -> None:
         if not remaining:
@@ -990,7 +1000,7 @@ def _run_pinned(jobs, todo, geometry, n_workers, finished, cost=None):
             and running  # else every worker is free: this one takes it
             and geometry[i] not in held[w]
             and holders
-            and not worth_sharing(i, remaining, geometry, holders, cost, done)
+            and not worth_sharing(i, remaining, geometry, holders, cost, estimates())
         ):
             return  # left to the workers holding its geometry: this one waits
         remaining.remove(i)
@@ -1022,8 +1032,13 @@ def _run_pinned(jobs, todo, geometry, n_workers, finished, cost=None):
                     workers[w][1].close()
                     workers[w] = _start_worker(ctx)
                     held[w] = []
-                if cost is not None and result.ok and not result.cached:
-                    done.append((cost[i], result.runtime_s, built[i]))
+                    fresh.add(w)
+                else:
+                    first = w in fresh
+                    fresh.discard(w)
+                    if cost is not None and result.ok and not result.cached:
+                        entry = (cost[i], result.runtime_s, built[i])
+                        (first_done if first else done).append(entry)
                 finished(i, result)
                 give(w)
             for v in range(n_workers):  # the waiting workers: is sharing now worth it?

@@ -115,3 +115,34 @@ def test_panel_figure_draws_one_legend_unless_a_panel_shows_other_entries():
     for k in range(6):
         if k not in with_legend:
             assert plots._legend_entries(panels[k]) == plots._legend_entries(panels[0])
+
+
+@pytest.mark.parametrize("n, long", [(3, ""), (13, ""), (24, "_with_a_much_longer_case_name")])
+def test_influence_layout_keeps_case_names_labels_and_title_inside(n, long):
+    # the fixed layout of the influence figure: room for the longest case name on the
+    # left, the x labels below, the title above, nothing outside the figure or overlapping
+    cases = [f"case{k:02d}" + (long if k == 1 else "") for k in range(n)]
+    laws = ["archard", "sliding", "aab"]
+    rng = np.random.default_rng(3)
+    fig = plots.plot_influence(
+        None, cases=cases, laws=laws, constant_change_pct=rng.normal(0, 40, (3, n)),
+        loo_r2_change=rng.normal(0, 1, (3, n)), variance_share=rng.random(n) / n,
+        title="conventional polyethylene: each case left out of the fit",
+    )  # fmt: skip
+    fig.set_dpi(plots.DEFAULT_DPI)
+    fig.canvas.draw()
+    r = fig.canvas.get_renderer()
+    box = fig.bbox
+    ax_k, ax_r, ax_v = fig.axes
+    names = [t for t in ax_k.get_yticklabels() if t.get_text()]
+    assert [t.get_text() for t in names] == cases
+    for t in names:
+        e = t.get_window_extent(r)
+        assert e.x0 >= box.x0 + 1 and e.x1 < ax_k.get_window_extent(r).x0
+    sup = fig._suptitle.get_window_extent(r)
+    assert sup.y1 <= box.y1 and sup.y0 > max(ax.get_window_extent(r).y1 for ax in fig.axes)
+    for left, right in ((ax_k, ax_r), (ax_r, ax_v)):
+        assert left.get_tightbbox(r).x1 < right.get_tightbbox(r).x0 + 1  # no overlap
+    for ax in fig.axes:
+        tight = ax.get_tightbbox(r)
+        assert tight.x0 >= box.x0 - 1 and tight.x1 <= box.x1 + 1 and tight.y0 >= box.y0 - 1

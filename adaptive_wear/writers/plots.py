@@ -807,8 +807,10 @@ def plot_influence(
     dk = np.asarray(constant_change_pct, float).reshape(nl, n)
     dr = np.asarray(loo_r2_change, float).reshape(nl, n)
     share = _vector("variance_share", variance_share, n)
-    fig = _figure(figsize=(11.0, max(3.0, 0.32 * n + 1.6)))
-    ax_k, ax_r, ax_v = fig.subplots(1, 3, sharey=True, width_ratios=(1.2, 1.2, 0.7))
+    width, height = 11.0, max(3.0, 0.32 * n + 1.6)
+    fig = _figure(figsize=(width, height), layout=None)
+    ax_k, ax_r, ax_v = fig.subplots(1, 3, sharey=True, width_ratios=INFLUENCE_RATIOS)
+    _place_influence(fig, (ax_k, ax_r, ax_v), [str(c) for c in cases], width, height, dpi)
     y = np.arange(n)
     markers = "os^vD<>phX*"
     for i, law in enumerate(laws):
@@ -827,8 +829,43 @@ def plot_influence(
     ax_v.set_xlabel("share of variance (%)")
     ax_v.grid(True, axis="x", alpha=0.3)
     ax_k.legend(fontsize=6, loc="best")
-    fig.suptitle(title, fontsize=10)
+    fig.suptitle(title, fontsize=10, y=1.0 - INFLUENCE_TOP_GAP_IN / height, va="top")
     return _save(fig, path, dpi)
+
+
+#: The influence figure's fixed layout (issue 15: the constrained layout measured every
+#: text several times, 40 % of the figure's CPU time): widths of the three panels, inches
+#: below the boxes (tick labels and one x label of 10 pt), above them (the title's line),
+#: right of them, between them (half a tick label each side), the title's gap to the top,
+#: and past the longest case name (the tick and its pad)
+INFLUENCE_RATIOS = (1.2, 1.2, 0.7)
+INFLUENCE_MARGINS_IN = {"bottom": 0.55, "top": 0.42, "right": 0.25, "gap": 0.4}
+INFLUENCE_TOP_GAP_IN = 0.08
+INFLUENCE_LABEL_PAD_IN = 0.2
+
+
+def _place_influence(fig, axes, cases: Sequence[str], width: float, height: float, dpi) -> None:
+    """Place the influence figure's three boxes: room on the left for the longest case name
+    (measured at 7 pt, the y tick labels' size, at the dpi the file is written with), the
+    margins of INFLUENCE_MARGINS_IN."""
+    from matplotlib.font_manager import FontProperties
+
+    fig.set_dpi(dpi)
+    renderer = fig.canvas.get_renderer()
+    prop = FontProperties(size=7)
+    label_in = (
+        max((renderer.get_text_width_height_descent(c, prop, False)[0] for c in cases), default=0.0)
+        / fig.dpi
+    )
+    m = INFLUENCE_MARGINS_IN
+    left = label_in + INFLUENCE_LABEL_PAD_IN
+    span = width - left - m["right"] - m["gap"] * (len(axes) - 1)
+    box_h = height - m["bottom"] - m["top"]
+    x = left
+    for ax, ratio in zip(axes, INFLUENCE_RATIOS, strict=True):
+        w = span * ratio / sum(INFLUENCE_RATIOS)
+        ax.set_position((x / width, m["bottom"] / height, w / width, box_h / height))
+        x += w + m["gap"]
 
 
 # ---- sweeps --------------------------------------------------------------------------
