@@ -697,7 +697,12 @@ class CycleSolver:
         self._applied_cache = None  # (setup, tray offset, slip torque, parameters)
         self._step_cache = None  # (inputs, step, slipping, _step_constants)
         self._loads_cache = {}  # (id(inputs), slipping) -> (inputs, (n, 3) table): _loads_row
+        self._prescribed_cache = {}  # id(inputs) -> (inputs, {step: pose}): _prescribed_row
         self._applied_scratch = (np.empty(6), np.empty((6, 6)))  # of _evaluate
+        # _evaluate's pose, origin and motion basis (read within the call only) and its
+        # per-step constants: (inputs, step, setup, tray offset, slip torque, constants)
+        self._pose_scratch = (np.empty((3, 3)), np.empty(3), np.empty((6, 6)))
+        self._evaluation_cache = None
         self.free = self._slip_free if setup.bearing == "rotating" else self._stick_free
         self.margin = candidate_margin_mm
         # moment residuals are expressed as forces at a lever of MOMENT_LEVER_MM
@@ -750,15 +755,27 @@ class CycleSolver:
             # motion basis, the projection, the basis curvature and the applied loads in
             # compiled calls too (solver_kernel): numpy's per-call cost dominated them
             s = self.setup
-            rot, org, b = np.empty((3, 3)), np.empty(3), np.empty((6, 6))
+            rot, org, b = self._pose_scratch
             contact_kernel._pose(q, self.origin_T, float(s.medial_sign), rot, org, b)
-            eps, w, ap_force, ie_torque = self._step_constants(inputs, step)
+            # the step's constants, checked inline (two cached calls cost more a call)
+            c = self._evaluation_cache
+            if (
+                c is None
+                or c[0] is not inputs
+                or c[1] != step
+                or c[2] is not s
+                or c[3] != self._tray_offset
+                or c[4] != self._slip_torque
+            ):
+                constants = (*self._step_constants(inputs, step), self._applied_parameters())
+                c = (inputs, step, s, self._tray_offset, self._slip_torque, constants)
+                self._evaluation_cache = c
+            eps, w, ap_force, ie_torque, par = c[5]
             p, dp, d, gen, kc = contact_kernel.loads(
                 self.foundation, rot, org, nodes, prev, mu, eps
             )
             g_q, k_q = np.empty(6), np.empty((6, 6))
             ag, ak = self._applied_scratch  # the applied loads, added into g_q and k_q
-            par = self._applied_parameters()
             if s.ligaments is not None and s.control == "force":
                 solver_kernel._applied(q, par, w, ap_force, ie_torque, ag, ak)
                 _add_ligament_loads(ag, ak, q, s)
@@ -822,6 +839,21 @@ class CycleSolver:
             # (a rotating platform alternates between two inputs objects, stuck and not)
             c = self._loads_cache[key] = (inputs, table.reshape(-1, 3))
         return c[1][step]
+
+    def _prescribed_row(self, inputs: StepInputs, step: int) -> np.ndarray:
+        """(6,) :func:`_prescribed_pose` of ``step``, kept per inputs object (a rotating
+        platform alternates between two, stuck and slipping) and step; do not change it
+        (copy it first). Three calls a step cost about as much as a Newton iteration's
+        compiled calls."""
+        c = self._prescribed_cache.get(id(inputs))
+        if c is None or c[0] is not inputs:
+            if len(self._prescribed_cache) > 8:
+                self._prescribed_cache.clear()  # sub-step and stuck inputs: new objects
+            c = self._prescribed_cache[id(inputs)] = (inputs, {})
+        row = c[1].get(step)
+        if row is None:
+            row = c[1][step] = _prescribed_pose(inputs, step)
+        return row
 
     def _step_constants(self, inputs: StepInputs, step: int) -> tuple[float, ...]:
         """(friction regularisation mm, *:meth:`_step_loads`) of the step, kept for the
@@ -1329,7 +1361,7 @@ class CycleSolver:
     def _solve(self, inputs, step, poses, q, prev):
         """Equilibrium of one step with the current free coordinates, recovering on failure."""
         free = self.free
-        guess = _prescribed_pose(inputs, step)
+        guess = self._prescribed_row(inputs, step).copy()
         guess[free] = q[free]
         # the linearised start plus half the last one's miss (issue 15: about 5 % fewer
         # evaluations in displacement control and 12 % in force control than the quadratic
@@ -1358,7 +1390,7 @@ class CycleSolver:
             self._tangent_miss = None
             # an extrapolated start can overshoot where the contact changes abruptly:
             # start again from the previous step's free coordinates
-            restart = _prescribed_pose(inputs, step)
+            restart = self._prescribed_row(inputs, step).copy()
             restart[free] = q[free]
             try:
                 return self.solve_step(restart, prev, inputs, step)
@@ -1580,7 +1612,7 @@ class CycleSolver:
         if step1 != step - 1 or inputs1 is not inputs or not (q1 == poses[step - 1]).all():
             return None
         free = self.free
-        target = _prescribed_pose(inputs, step)
+        target = self._prescribed_row(inputs, step).copy()
         s = self.setup
         if (
             contact_kernel.enabled()
@@ -1589,7 +1621,7 @@ class CycleSolver:
         ):
             # the same linearised step in one compiled call (rhs with the applied loads'
             # change, the free solve); K dq as a sequential sum instead of BLAS's
-            before = _prescribed_pose(inputs, step - 1)
+            before = self._prescribed_row(inputs, step - 1)  # read only
             rhs, step_free = np.empty(6), np.empty(len(free))
             ag, ak = self._applied_scratch
             status = solver_kernel._tangent(

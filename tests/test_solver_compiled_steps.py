@@ -40,6 +40,7 @@ class _Solver(CycleSolver):
         self._applied_cache = None
         self._step_cache = None
         self._loads_cache = {}
+        self._prescribed_cache = {}
         self._applied_scratch = (np.empty(6), np.empty((6, 6)))
         self._set_free(free)
 
