@@ -40,10 +40,6 @@ import numpy as np
 
 from adaptive_wear.errors import InputError
 
-# scipy's CubicSpline and PchipInterpolator arithmetic without importing scipy.interpolate
-# (0.3 s of every command's imports, issue 15); the same values bit for bit
-from adaptive_wear.splines import CubicPieces, pchip, periodic_cubic
-
 __all__ = [
     "Profile",
     "COLUMNS",
@@ -153,11 +149,15 @@ class Profile:
 # ---------------------------------------------------------------------------------------
 # Resampling and scaling
 # ---------------------------------------------------------------------------------------
-def _periodic_spline(t: np.ndarray, y: np.ndarray) -> CubicPieces:
+def _periodic_spline(t: np.ndarray, y: np.ndarray):
     """Periodic cubic spline through (t, y), period 100 (t distinct, in [0, 100))."""
+    # imported on use: scipy.interpolate (with scipy.optimize) is 0.3 s of imports that a
+    # command which never resamples a profile (check, help, report) need not pay
+    from scipy.interpolate import CubicSpline
+
     tt = np.append(t, t[0] + 100.0)
     yy = np.append(y, y[0])
-    return periodic_cubic(tt, yy)  # CubicSpline(tt, yy, bc_type="periodic")
+    return CubicSpline(tt, yy, bc_type="periodic")
 
 
 def resample(profile: Profile, n_steps: int) -> Profile:
@@ -453,7 +453,7 @@ BUILTIN = {"iso14243-3-walking": "displacement", "iso14243-1-walking": "force"}
 _BUILTIN_POINTS = 200  # 0.5 % spacing
 
 
-def periodic_pchip(knots) -> CubicPieces:
+def periodic_pchip(knots):
     """Shape-preserving periodic interpolant (period 100) through (t, y) knots.
 
     The knots are repeated one period on each side, so the curve and its slope are
@@ -465,7 +465,9 @@ def periodic_pchip(knots) -> CubicPieces:
         raise ValueError("knots must start at 0, increase, and stay below 100")
     tt = np.concatenate([t - 100, t, t + 100, [t[0] + 200]])
     yy = np.concatenate([y, y, y, [y[0]]])
-    return pchip(tt, yy)  # PchipInterpolator(tt, yy)
+    from scipy.interpolate import PchipInterpolator  # on use, as in _periodic_spline
+
+    return PchipInterpolator(tt, yy)
 
 
 @functools.cache

@@ -22,8 +22,6 @@ NOT_BEFORE_THE_CYCLE = (
     "trimesh",
     "networkx",
     "gpytoolbox",
-    "scipy.interpolate",
-    "scipy.optimize",
     "xml.sax.saxutils",
     "urllib.request",
 )
@@ -38,6 +36,11 @@ def _modules(code: str) -> set[str]:
         env={**os.environ, "MPLBACKEND": "Agg"},
     )
     return set(json.loads(out.stdout.splitlines()[-1]))
+
+
+#: needed by every cycle (the profiles' interpolants: scipy's, not a copy) but not by a
+#: module's import
+NOT_ON_IMPORT = ("scipy.interpolate", "scipy.optimize")
 
 
 def test_cli_import_is_light():
@@ -57,7 +60,7 @@ def test_cli_import_is_light():
 )
 def test_command_modules_leave_the_optional_libraries_unimported(modules):
     loaded = _modules(f"import adaptive_wear.cli, {modules}")
-    bad = {m for m in NOT_BEFORE_THE_CYCLE if m in loaded}
+    bad = {m for m in (*NOT_BEFORE_THE_CYCLE, *NOT_ON_IMPORT) if m in loaded}
     assert not bad, sorted(bad)
 
 
