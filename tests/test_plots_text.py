@@ -146,3 +146,16 @@ def test_influence_layout_keeps_case_names_labels_and_title_inside(n, long):
     for ax in fig.axes:
         tight = ax.get_tightbbox(r)
         assert tight.x0 >= box.x0 - 1 and tight.x1 <= box.x1 + 1 and tight.y0 >= box.y0 - 1
+
+
+def test_another_font_chosen_by_rcparams_is_not_the_kept_bitmap():
+    import matplotlib
+
+    plots._TEXT_CACHE.clear()
+    sans = _ink("iiii WWWW", fast=True, size=10.0)
+    with matplotlib.rc_context({"font.sans-serif": ["DejaVu Sans Mono"]}):
+        mono = _ink("iiii WWWW", fast=True, size=10.0)
+        ref = _ink("iiii WWWW", fast=False, size=10.0)
+    # monospaced: the i's as wide as the W's, so the text is wider than in DejaVu Sans
+    assert np.abs(mono - sans).sum() > 0.2 * sans.sum()
+    assert np.abs(np.subtract(_box(mono), _box(ref))).max() <= 2

@@ -14,6 +14,7 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+import matplotlib
 import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg, RendererAgg, get_hinting_flag
 from matplotlib.collections import LineCollection
@@ -87,10 +88,15 @@ class _TextRenderer(RendererAgg):
 
     def _bitmap(self, s: str, prop, antialiased: bool):
         """(image, x offset, y offset, descent, width, height) of ``s``, pixels."""
+        family = tuple(prop.get_family())
+        rc = matplotlib.rcParams
         key = (
-            tuple(prop.get_family()), prop.get_style(), prop.get_variant(),
+            family, prop.get_style(), prop.get_variant(),
             prop.get_weight(), prop.get_stretch(), prop.get_size_in_points(),
             prop.get_file(), self.dpi, s, get_hinting_flag(), bool(antialiased),
+            rc["text.hinting_factor"],
+            # a generic family ("sans-serif") names the fonts rcParams list for it
+            tuple(tuple(rc[f"font.{f}"]) for f in family if f in _GENERIC_FAMILIES),
         )  # fmt: skip
         hit = _TEXT_CACHE.get(key)
         if hit is not None:
@@ -131,8 +137,10 @@ class _TextRenderer(RendererAgg):
         return w, h, descent
 
 
-#: (font properties, dpi, string, hinting, antialiased) -> a text's bitmap and extent
+#: (font properties, dpi, string, hinting, antialiased, the rcParams that choose the font
+#: file) -> a text's bitmap and extent
 _TEXT_CACHE: dict = {}
+_GENERIC_FAMILIES = ("serif", "sans-serif", "cursive", "fantasy", "monospace")
 _TEXT_CACHE_SIZE = 4096
 #: draw plain texts as one bitmap each (:class:`_TextRenderer`); False: glyph by glyph
 _FAST_TEXT = True
