@@ -552,44 +552,105 @@ def _sum_products2(work, m, a, out, o):
     out[o + 9], out[o + 10], out[o + 11] = b3, b4, b5
 
 
+@_njit_vec
+def _select_linear(newton, walled_n, thick, modulus, depth, pressure, dp_dd, flag):
+    """``_select``'s per-node arithmetic for the linear law, vectorised over a block of m
+    nodes (no branches but selects): depth (-1 off the field), pressure and dp/dd (0 out of
+    contact and under an edge wall), flag (m,) uint8 1 for the loaded nodes. The same
+    operations on each node as ``_select``'s."""
+    for i in range(newton.shape[1]):
+        d = newton[0, i]
+        d = d if abs(d) < np.inf else -1.0  # off the field: out of contact
+        depth[i] = d
+        ok = (d > 0.0) & (walled_n[i] == 0)
+        h = thick[i]
+        pr = modulus * d / h
+        dp = modulus / h
+        pressure[i] = pr if ok else 0.0
+        dp_dd[i] = dp if ok else 0.0
+        flag[i] = ok & (pr > 0.0)
+
+
 @_njit
-def _contact(
-    newton, walled_n, pos, nrm, area, thick, rot, org, slip_map, org0, modulus, log_law,
-    mu, eps, fixed, fixed_d, fixed_nu, depth, pressure, dp_dd, walled, gen, kc, table,
+def _select_log(newton, walled_n, thick, modulus, depth, pressure, dp_dd, flag):
+    """``_select_linear`` for the log law (scalar: the libm log1p of ``_select``)."""
+    s0 = 0.9  # foundation.LOG_LAW_LINEAR_FROM
+    for i in range(newton.shape[1]):
+        d = newton[0, i]
+        if not np.isfinite(d):
+            d = -1.0
+        depth[i] = d
+        pressure[i] = 0.0
+        dp_dd[i] = 0.0
+        flag[i] = 0
+        if walled_n[i] or d <= 0.0:
+            continue
+        h = thick[i]
+        s = d / h
+        sm = min(s, s0)
+        p_in = -modulus * math.log1p(-sm)
+        dp = modulus / (h * (1.0 - sm))
+        pr = p_in if s < s0 else p_in + dp * (d - s0 * h)
+        pressure[i] = pr
+        dp_dd[i] = dp
+        flag[i] = pr > 0.0
+
+
+@_njit
+def _select_fast(
+    newton, walled_n, b0, pos, nrm, area, thick, modulus, log_law, depth, pressure, dp_dd,
+    walled, nw, nc, flag, idx, t,
 ):  # fmt: skip
-    """The femoral normals, pressures and loads of every node.
+    """``_select`` without fixed nodes, in three loops: the per-node arithmetic vectorised
+    (``_select_linear``; ``_select_log`` for the log law), the walled and loaded nodes
+    listed without branches, then the loaded nodes' inputs copied into the table t in node
+    order: the same values in the same places as ``_select``'s. ``_select``'s branches on
+    each node's contact cost about 40 ns a node; these loops about 11 ns a node (the
+    largest 10k band, hot).
 
-    newton : (6, k) the last Newton pass's out (``_newton_step``): row 0 the depths (mm),
-    rows 3-5 grad g at the last iteration's points (femoral frame); walled_n : (k,) their
-    edge-wall flags.
-    pos, nrm : (k, 3) tibial-frame node positions mm and unit
-    normals, area (k,) mm^2, thick (k,) mm; rot, org : the femur's pose; slip_map : R R0^T
-    and org0 : the previous step's origin (friction slip: the previous position of the
-    femoral point at x is (x - o) R R0^T + o0, row vectors); log_law : True for the log
-    law (continued linearly beyond 0.9 h), else linear. fixed : (k,) int, or (0,) for none:
-    where >= 0, the row of fixed_d (w,) and fixed_nu (w, 3) that replaces the node's depth
-    and unit femoral normal (the reference root search of the nodes under an edge wall).
-    table (``_table_size(k)``,): scratch.
+    The nodes are b0..b0 + m of the band (m = newton.shape[1]; pos, nrm, area, thick,
+    depth, pressure, dp_dd those nodes' rows, walled the band's list), counted on from nw
+    walled and nc loaded nodes before them; flag (m,) uint8 and idx (m,) int scratch.
+    Returns the new (nw, nc)."""
+    m = newton.shape[1]
+    if log_law:
+        _select_log(newton, walled_n, thick, modulus, depth, pressure, dp_dd, flag)
+    else:
+        _select_linear(newton, walled_n, thick, modulus, depth, pressure, dp_dd, flag)
+    nl = 0
+    for i in range(m):
+        idx[nl] = i
+        nl += flag[i]
+        walled[nw] = b0 + i
+        nw += walled_n[i]
+    CN = CHUNK_NODES
+    for j in range(nl):
+        i = idx[j]
+        c = nc + j
+        o = CHUNK + (c // CN) * CHUNK_IN + c % CN  # node c's column of the inputs
+        a = area[i]
+        t[o] = depth[i]
+        t[o + 1 * CN] = pressure[i] * a
+        t[o + 2 * CN] = dp_dd[i] * a
+        t[o + 3 * CN] = newton[3, i]
+        t[o + 4 * CN] = newton[4, i]
+        t[o + 5 * CN] = newton[5, i]
+        t[o + 6 * CN] = 0.0
+        t[o + 7 * CN] = nrm[i, 0]
+        t[o + 8 * CN] = nrm[i, 1]
+        t[o + 9 * CN] = nrm[i, 2]
+        t[o + 10 * CN] = pos[i, 0]
+        t[o + 11 * CN] = pos[i, 1]
+        t[o + 12 * CN] = pos[i, 2]
+    return nw, nc + nl
 
-    Out (arrays returned by a numba function cost a microsecond each to box): depth (k,) mm
-    (-1 off the field), pressure (k,) MPa, dp/dd (k,) MPa/mm, walled (k,) int whose first
-    w entries (w returned) are the nodes whose cells touch an edge wall (their loads are
-    left out when ``fixed`` is empty), gen (6,) force and moment on the femur, kc (6, 6)
-    their derivative with respect to
-    a rigid motion of the femur (translation, rotation about the femoral origin), tibial
-    frame: the normal part with the penetration Jacobian, the moment-arm term [F]x, and the
-    friction part of ``simulator._friction_stiffness`` with the femur's turn A = R0 R^T
-    since the previous step, K = sum c [D; [r]x D] [I, -[r']x] diag(A, A), r' = A r.
 
-    Three passes (docs/speed.md, "One compiled call per evaluation"): ``_select`` (per
-    node, scalar), ``_terms`` (the loaded nodes' terms, vectorised four nodes an
-    instruction) and the sums, each in node order as in a single pass, so that every sum
-    has the same terms added in the same order: the results are those of one scalar pass.
-    """
-    nw, nc = _select(
-        newton, walled_n, pos, nrm, area, thick, modulus, log_law, fixed, fixed_d, fixed_nu,
-        depth, pressure, dp_dd, walled, table,
-    )  # fmt: skip
+@_njit
+def _sums(table, nc, rot, org, slip_map, org0, mu, eps, gen, kc):
+    """gen (6,) and kc (6, 6) out: the loads of ``_contact`` from the nc loaded nodes whose
+    inputs ``_select`` (or ``_select_fast``) wrote into the table: the terms and sums chunk
+    by chunk in node order (``_terms``, ``_sum_rows*``, ``_sum_products2``), the moment-arm
+    term and the friction stiffness's diag(A, A)."""
     s = np.zeros(33)  # with friction, s[j]: the sum of the terms' row 18 + j
     tail = np.zeros(6)
     kn = np.zeros(36)
@@ -647,6 +708,47 @@ def _contact(
                         + kf[a, 3 * h + 1] * slip_map[b, 1]
                         + kf[a, 3 * h + 2] * slip_map[b, 2]
                     )
+
+
+@_njit
+def _contact(
+    newton, walled_n, pos, nrm, area, thick, rot, org, slip_map, org0, modulus, log_law,
+    mu, eps, fixed, fixed_d, fixed_nu, depth, pressure, dp_dd, walled, gen, kc, table,
+):  # fmt: skip
+    """The femoral normals, pressures and loads of every node.
+
+    newton : (6, k) the last Newton pass's out (``_newton_step``): row 0 the depths (mm),
+    rows 3-5 grad g at the last iteration's points (femoral frame); walled_n : (k,) their
+    edge-wall flags.
+    pos, nrm : (k, 3) tibial-frame node positions mm and unit
+    normals, area (k,) mm^2, thick (k,) mm; rot, org : the femur's pose; slip_map : R R0^T
+    and org0 : the previous step's origin (friction slip: the previous position of the
+    femoral point at x is (x - o) R R0^T + o0, row vectors); log_law : True for the log
+    law (continued linearly beyond 0.9 h), else linear. fixed : (k,) int, or (0,) for none:
+    where >= 0, the row of fixed_d (w,) and fixed_nu (w, 3) that replaces the node's depth
+    and unit femoral normal (the reference root search of the nodes under an edge wall).
+    table (``_table_size(k)``,): scratch.
+
+    Out (arrays returned by a numba function cost a microsecond each to box): depth (k,) mm
+    (-1 off the field), pressure (k,) MPa, dp/dd (k,) MPa/mm, walled (k,) int whose first
+    w entries (w returned) are the nodes whose cells touch an edge wall (their loads are
+    left out when ``fixed`` is empty), gen (6,) force and moment on the femur, kc (6, 6)
+    their derivative with respect to
+    a rigid motion of the femur (translation, rotation about the femoral origin), tibial
+    frame: the normal part with the penetration Jacobian, the moment-arm term [F]x, and the
+    friction part of ``simulator._friction_stiffness`` with the femur's turn A = R0 R^T
+    since the previous step, K = sum c [D; [r]x D] [I, -[r']x] diag(A, A), r' = A r.
+
+    Three passes (docs/speed.md, "One compiled call per evaluation"): ``_select`` (per
+    node, scalar), ``_terms`` (the loaded nodes' terms, vectorised four nodes an
+    instruction) and the sums, each in node order as in a single pass, so that every sum
+    has the same terms added in the same order: the results are those of one scalar pass.
+    """
+    nw, nc = _select(
+        newton, walled_n, pos, nrm, area, thick, modulus, log_law, fixed, fixed_d, fixed_nu,
+        depth, pressure, dp_dd, walled, table,
+    )  # fmt: skip
+    _sums(table, nc, rot, org, slip_map, org0, mu, eps, gen, kc)
     return nw
 
 
@@ -681,6 +783,8 @@ def _evaluate(
     walled_n,
     ptrs,
     table,
+    flag,
+    idx,
     depth,
     pressure,
     dp_dd,
@@ -690,23 +794,22 @@ def _evaluate(
 ):
     """One evaluation in one compiled call: ``_to_femoral``, the two Newton passes with
     numpy's own arctan2 loop between them (``numpy_atan2``: at address atan2_fn, numpy's
-    bits), and ``_contact``; the same operations as ``loads``' separate calls, without the
-    returns to Python between them. Arguments: those of the pieces (``loads``); ptrs (7,)
-    int64 scratch of the arctan2 call, table ``_contact``'s. Returns ``_contact``'s
-    count of walled nodes."""
+    bits), and ``_contact``'s passes with its per-node pass vectorised (``_select_fast``);
+    the same operations as ``loads``' separate calls, without the returns to Python between
+    them. Arguments: those of the pieces (``loads``); ptrs (7,) int64 scratch of the
+    arctan2 call, table ``_contact``'s, flag (k,) uint8 and idx (k,) int ``_select_fast``'s.
+    Returns ``_contact``'s count of walled nodes."""
     _to_femoral(pos, nrm, rot, org, pose_T, s0, walled_n)
     numpy_atan2.arctan2_into(atan2_fn, atan2_data, s0[1], s0[2], s0[1], ptrs)
     _newton(pose_T, s0, s1, cell, base, corners, walled_n, flat, wall_cell, grid, nx, nt, lay)
     numpy_atan2.arctan2_into(atan2_fn, atan2_data, s1[1], s1[2], s1[1], ptrs)
     _newton(pose_T, s1, s0, cell, base, corners, walled_n, flat, wall_cell, grid, nx, nt, lay)
-    no_index = np.empty(0, dtype=np.int64)
-    no_depth = np.empty(0)
-    no_normal = np.empty((0, 3))
-    args = (s0, walled_n, pos, nrm, area, thick, rot, org, slip_map, org0, modulus, log_law)
-    return _contact(
-        *args, mu, eps, no_index, no_depth, no_normal, depth, pressure, dp_dd, walled, gen, kc,
-        table,
+    nw, nc = _select_fast(
+        s0, walled_n, 0, pos, nrm, area, thick, modulus, log_law, depth, pressure, dp_dd,
+        walled, 0, 0, flag, idx, table,
     )  # fmt: skip
+    _sums(table, nc, rot, org, slip_map, org0, mu, eps, gen, kc)
+    return nw
 
 
 #: Nodes per leaf of the band search's spatial index (about: a leaf is a cube of side
@@ -1631,7 +1734,8 @@ def _index_order_numpy(pos, side):
 @_njit
 def _index_order(pos, side):
     """``_index_order_numpy`` compiled: one stable sort of a packed (block, leaf) key
-    (the order of its six-key lexsort) and the range boundaries in one pass."""
+    (the order of its six-key lexsort) and the range boundaries in one pass. Returns
+    (False, ...) when the packed keys would not fit an int64."""
     n = pos.shape[0]
     cell = np.empty((n, 3), dtype=np.int64)
     lo = np.full(3, np.iinfo(np.int64).max, dtype=np.int64)
@@ -1643,8 +1747,16 @@ def _index_order(pos, side):
             b = c // BLOCK_LEAVES
             lo[a] = min(lo[a], b)
             hi[a] = max(hi[a], b)
-    key = np.empty(n, dtype=np.int64)
     per = BLOCK_LEAVES * BLOCK_LEAVES * BLOCK_LEAVES
+    # key x n + node must fit an int64 (nodes metres apart would not): else the caller
+    # falls back to the lexsort build
+    room = float(per) * float(n)
+    for a in range(3):
+        room *= float(hi[a] - lo[a] + 1)
+    if not room < 2.0**62:
+        empty = np.zeros(0, dtype=np.int64)
+        return False, empty, empty, empty
+    key = np.empty(n, dtype=np.int64)
     for i in range(n):
         k = 0
         for a in range(3):
@@ -1678,7 +1790,7 @@ def _index_order(pos, side):
             leaves += 1
     leaf_start[leaves] = n
     block_start[blocks] = leaves
-    return order, leaf_start[: leaves + 1].copy(), block_start[: blocks + 1].copy()
+    return True, order, leaf_start[: leaves + 1].copy(), block_start[: blocks + 1].copy()
 
 
 @_njit
@@ -1714,9 +1826,11 @@ def band_index(foundation) -> tuple:
     spacing = float(np.sqrt(np.median(areas))) if n else 1.0
     side = spacing * np.sqrt(LEAF_NODES) if spacing > 0 else 1.0
     # cells on a grid anchored at the origin: the leaves of a node do not depend on others
+    fits = False
     if AVAILABLE and n:
         cpos = np.ascontiguousarray(pos, dtype=float)
-        order, leaf_start, block_start = _index_order(cpos, side)
+        fits, order, leaf_start, block_start = _index_order(cpos, side)
+    if fits:
         spos = np.empty((n, 3))
         _take_rows(cpos, order, spos)
     else:
@@ -2030,8 +2144,8 @@ def _work(foundation, k: int) -> tuple:
     (a step's evaluations share the band): pose_T, the two Newton states (6, k), cell
     (3, k), corners (4, k), base (k,) int, walled flags (k,) bool, walled nodes (k,) int,
     the rows of the states that arctan2 takes and writes (y, z of state 0, of state 1) and
-    the (7,) int64 scratch of ``numpy_atan2.arctan2_into``, and ``_contact``'s tables
-    (``_table_size``).
+    the (7,) int64 scratch of ``numpy_atan2.arctan2_into``, ``_contact``'s tables
+    (``_table_size``), and ``_select_fast``'s flags (k,) uint8 and indices (k,) int.
 
     Rows of k values (structure of arrays), each block contiguous: the Newton loops run
     along contiguous rows, which LLVM vectorises.
@@ -2042,10 +2156,10 @@ def _work(foundation, k: int) -> tuple:
     room = getattr(foundation, "_kernel_work_room", None)
     if room is None or room[0] < k:
         n = max(int(k * BAND_ROOM), 16)
-        room = (n, np.empty(25 * n), np.empty(2 * n, dtype=np.int64), np.empty(n, np.bool_))
-        room += (np.empty(_table_size(n)),)
+        room = (n, np.empty(25 * n), np.empty(3 * n, dtype=np.int64), np.empty(n, np.bool_))
+        room += (np.empty(_table_size(n)), np.empty(n, np.uint8))
         foundation._kernel_work_room = room
-    _, flt, ints, flags, _ = room
+    _, flt, ints, flags, _, loaded = room
     blocks, start = [], 0
     for rows in (6, 6, 6, 3, 4):
         blocks.append(flt[start : start + rows * k].reshape(rows, k))
@@ -2054,7 +2168,7 @@ def _work(foundation, k: int) -> tuple:
     atan = (s0[1], s0[2], s1[1], s1[2])
     ptrs = np.zeros(7, dtype=np.int64)
     work = (pose_T, s0, s1, cell, corners, ints[:k], flags[:k], ints[k : 2 * k], atan, ptrs)
-    work += (room[4],)
+    work += (room[4], loaded[:k], ints[2 * k : 3 * k])
     foundation._kernel_work = (k, work)
     return work
 
@@ -2083,7 +2197,7 @@ def loads(foundation, rotation, origin, nodes, prev, mu: float, eps_mm: float):
     modulus, log_law = float(foundation.modulus), foundation.law == "log"
     k = len(nodes.positions)
     work = _work(foundation, k)
-    pose_T, s0, s1, cell, corners, base, walled_n, walled, atan, ptrs, table = work
+    pose_T, s0, s1, cell, corners, base, walled_n, walled, atan, ptrs, table, flag, idx = work
     y0, z0, y1, z1 = atan
     slip_map = rot @ rot0.T  # numpy's product, the reference path's rounding
     buf = np.empty(3 * k + 42)
@@ -2095,8 +2209,8 @@ def loads(foundation, rotation, origin, nodes, prev, mu: float, eps_mm: float):
         nw = _evaluate(
             pos, nrm, nodes.areas, nodes.thickness, rot, org, slip_map, org0, modulus,
             log_law, float(mu), float(eps_mm), flat, wall_cell, grid, nx, nt, lay, *atan2,
-            pose_T, s0, s1, cell, base, corners, walled_n, ptrs, table, d, pressure, dp,
-            walled, gen, kc,
+            pose_T, s0, s1, cell, base, corners, walled_n, ptrs, table, flag, idx, d,
+            pressure, dp, walled, gen, kc,
         )  # fmt: skip
     else:
         field = (flat, wall_cell, grid, nx, nt, lay)

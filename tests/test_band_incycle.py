@@ -5,7 +5,8 @@ session 7).
   cycle): the compiled build (one radix sort of a packed key, compiled balls) gives the
   index of the numpy build (six-key lexsort, reduceat balls) array for array, also for
   nodes at negative coordinates (floor division of negative cells) and with many nodes in
-  one leaf (ties kept in node order).
+  one leaf (ties kept in node order); nodes kilometres apart (packed keys beyond int64)
+  get the lexsort build.
 - ``contact_kernel.gather`` gives ``Foundation.nodes``' arrays value for value, and
   ``CycleSolver._candidates`` the same NodeSet on the compiled and the reference path.
 - ``_band`` queues the nodes that need the field (``_drain``, ``QUEUE_NODES`` at a time,
@@ -98,6 +99,23 @@ def test_compiled_index_equals_the_numpy_build(request, which, shift_mm):
     leaf_of = np.repeat(np.arange(len(leaf_ball)), np.diff(leaf_start))
     dist = np.linalg.norm(spos - leaf_ball[leaf_of, :3], axis=1)
     assert (dist <= leaf_ball[leaf_of, 3]).all()
+
+
+def test_index_of_nodes_far_apart_falls_back_to_the_lexsort_build(demo):
+    """Nodes kilometres apart: the packed keys would overflow an int64, so the compiled
+    build declines and the lexsort build gives the index (the same arrays as it)."""
+    fd = demo.foundation
+    pos = fd.positions.copy()
+    pos[:3] += np.array([[3e6, 0.0, 0.0], [0.0, -3e6, 0.0], [0.0, 0.0, 3e6]])
+    far = _copy(fd, pos)
+    spacing = float(np.sqrt(np.median(far.areas)))
+    side = spacing * np.sqrt(contact_kernel.LEAF_NODES)
+    assert not contact_kernel._index_order(far.positions, side)[0]
+    built = contact_kernel.band_index(far)
+    for got, want in zip(built, _numpy_index(far), strict=True):
+        np.testing.assert_array_equal(got, want)
+    # the compiled build is used where the keys fit
+    assert contact_kernel._index_order(fd.positions, side)[0]
 
 
 def test_index_keeps_ties_in_node_order(demo):
