@@ -5,6 +5,7 @@ study's samples; the rows are the same as before either way."""
 
 from __future__ import annotations
 
+import os
 import threading
 from pathlib import Path
 
@@ -94,6 +95,7 @@ def test_prepare_builds_the_kernels_field_tables(plan):
     sweep.clear_worker_cache()
 
 
+@pytest.mark.skipif((os.cpu_count() or 1) < 2, reason="one CPU: nothing runs beside")
 def test_in_process_cycle_study_imports_the_writers_beside_its_samples(plan, tmp_path, monkeypatch):
     calls = []
     real = sweep._warm_imports
