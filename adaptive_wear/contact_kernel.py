@@ -86,6 +86,68 @@ def _njit_vec(fn):
     return numba.njit(cache=True, fastmath=False, nogil=True, error_model="numpy")(fn)
 
 
+if numba is not None:
+    from llvmlite import ir
+    from numba.core import types
+    from numba.core.extending import intrinsic
+
+    @intrinsic
+    def _fma(typingctx, a, b, c):
+        """a * b + c rounded once (LLVM's fma: the instruction, or libm's fma without it)."""
+        sig = types.float64(types.float64, types.float64, types.float64)
+
+        def codegen(context, builder, signature, args):
+            f64 = ir.DoubleType()
+            fn = builder.module.declare_intrinsic(
+                "llvm.fma", [f64], ir.FunctionType(f64, [f64] * 3)
+            )
+            return builder.call(fn, args)
+
+        return sig, codegen
+
+else:  # pragma: no cover - the numpy reference path runs without numba
+
+    def _fma(a, b, c):
+        return a * b + c
+
+
+@_njit
+def _slip_map(rot, rot0, out):
+    """out (3, 3) = rot @ rot0.T as numpy's product of two 3 x 3 arrays rounds it here
+    (OpenBLAS's dgemm: each entry fma(a2, b2, fma(a1, b1, a0 b0)), the order of
+    ``wall_kernel._rows_times``; it matched all of 20,000 random pairs of rotations, the
+    plain sums 516). ``_slip_ok`` checks it against numpy once per process before
+    ``loads`` uses it."""
+    for i in range(3):
+        for j in range(3):
+            out[i, j] = _fma(
+                rot[i, 2], rot0[j, 2], _fma(rot[i, 1], rot0[j, 1], rot[i, 0] * rot0[j, 0])
+            )
+
+
+_SLIP_OK: list = []
+
+
+def _slip_ok() -> bool:
+    """True when ``_slip_map`` gives numpy's ``rot @ rot0.T`` bit for bit on 800 pairs of
+    random rotations and 200 of random matrices (checked once per process, 10-25 ms);
+    else ``loads`` keeps numpy's product."""
+    if not _SLIP_OK:
+        rng = np.random.default_rng(2027)
+        ok = numba is not None
+        out = np.empty((3, 3))
+        mats = rng.normal(size=(2000, 3, 3))
+        mats[:1600] = np.linalg.qr(mats[:1600])[0]
+        for n in range(0, 2000, 2):
+            a, b = mats[n], mats[n + 1]
+            _slip_map(a, b, out)
+            ok = ok and np.array_equal(out, a @ b.T)
+            if not ok:
+                break
+        _SLIP_OK.append(bool(ok))
+    return _SLIP_OK[0]
+
+
 @_njit_vec
 def _cells(pose_T, state, grid, nx, nt, lay, cell, base):
     """The field cell of each Newton point p - d m (vectorised: no gathers, no branches).
@@ -761,6 +823,8 @@ def _evaluate(
     rot,
     org,
     slip_map,
+    rot0,
+    slip_in_kernel,
     org0,
     modulus,
     log_law,
@@ -798,7 +862,15 @@ def _evaluate(
     the same operations as ``loads``' separate calls, without the returns to Python between
     them. Arguments: those of the pieces (``loads``); ptrs (7,) int64 scratch of the
     arctan2 call, table ``_contact``'s, flag (k,) uint8 and idx (k,) int ``_select_fast``'s.
-    Returns ``_contact``'s count of walled nodes."""
+    slip_map (3, 3): R R0^T, computed here from rot0 (``_slip_map``, numpy's rounding) when
+    slip_in_kernel, else given. Returns ``_contact``'s count of walled nodes.
+
+    An entry point for compiled callers: all of ``loads`` but its edge-wall pass (needed
+    when the count returned is not 0), with the arguments ``loads`` passes (``field_grid``,
+    ``numpy_atan2.loop()``, ``_work``); outputs depth, pressure, dp_dd, walled, gen, kc."""
+
+    if slip_in_kernel:
+        _slip_map(rot, rot0, slip_map)
     _to_femoral(pos, nrm, rot, org, pose_T, s0, walled_n)
     numpy_atan2.arctan2_into(atan2_fn, atan2_data, s0[1], s0[2], s0[1], ptrs)
     _newton(pose_T, s0, s1, cell, base, corners, walled_n, flat, wall_cell, grid, nx, nt, lay)
@@ -2145,7 +2217,8 @@ def _work(foundation, k: int) -> tuple:
     (3, k), corners (4, k), base (k,) int, walled flags (k,) bool, walled nodes (k,) int,
     the rows of the states that arctan2 takes and writes (y, z of state 0, of state 1) and
     the (7,) int64 scratch of ``numpy_atan2.arctan2_into``, ``_contact``'s tables
-    (``_table_size``), and ``_select_fast``'s flags (k,) uint8 and indices (k,) int.
+    (``_table_size``), ``_select_fast``'s flags (k,) uint8 and indices (k,) int, and the
+    (3, 3) slip map R R0^T.
 
     Rows of k values (structure of arrays), each block contiguous: the Newton loops run
     along contiguous rows, which LLVM vectorises.
@@ -2168,7 +2241,7 @@ def _work(foundation, k: int) -> tuple:
     atan = (s0[1], s0[2], s1[1], s1[2])
     ptrs = np.zeros(7, dtype=np.int64)
     work = (pose_T, s0, s1, cell, corners, ints[:k], flags[:k], ints[k : 2 * k], atan, ptrs)
-    work += (room[4], loaded[:k], ints[2 * k : 3 * k])
+    work += (room[4], loaded[:k], ints[2 * k : 3 * k], np.empty((3, 3)))
     foundation._kernel_work = (k, work)
     return work
 
@@ -2197,18 +2270,21 @@ def loads(foundation, rotation, origin, nodes, prev, mu: float, eps_mm: float):
     modulus, log_law = float(foundation.modulus), foundation.law == "log"
     k = len(nodes.positions)
     work = _work(foundation, k)
-    pose_T, s0, s1, cell, corners, base, walled_n, walled, atan, ptrs, table, flag, idx = work
+    pose_T, s0, s1, cell, corners, base, walled_n, walled, atan, ptrs, table, flag, idx = work[:13]
     y0, z0, y1, z1 = atan
-    slip_map = rot @ rot0.T  # numpy's product, the reference path's rounding
+    atan2 = (_ATAN2[0] if _ATAN2 else _atan2_loop()) if USE_NUMPY_LOOP else None
+    slip_in_kernel = atan2 is not None and (_SLIP_OK[0] if _SLIP_OK else _slip_ok())
+    # numpy's product, the reference path's rounding (or the kernel's: the same bits)
+    slip_map = work[13] if slip_in_kernel else rot @ rot0.T
     buf = np.empty(3 * k + 42)
     d, pressure, dp = buf[:k], buf[k : 2 * k], buf[2 * k : 3 * k]
     gen, kc = buf[3 * k : 3 * k + 6], buf[3 * k + 6 :].reshape(6, 6)
     pos, nrm = nodes.positions, nodes.normals
-    atan2 = (_ATAN2[0] if _ATAN2 else _atan2_loop()) if USE_NUMPY_LOOP else None
     if atan2 is not None:
         nw = _evaluate(
-            pos, nrm, nodes.areas, nodes.thickness, rot, org, slip_map, org0, modulus,
-            log_law, float(mu), float(eps_mm), flat, wall_cell, grid, nx, nt, lay, *atan2,
+            pos, nrm, nodes.areas, nodes.thickness, rot, org, slip_map, rot0, slip_in_kernel,
+            org0, modulus, log_law, float(mu), float(eps_mm), flat, wall_cell, grid, nx, nt,
+            lay, *atan2,
             pose_T, s0, s1, cell, base, corners, walled_n, ptrs, table, flag, idx, d,
             pressure, dp, walled, gen, kc,
         )  # fmt: skip
