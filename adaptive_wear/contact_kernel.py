@@ -614,103 +614,10 @@ def _sum_products2(work, m, a, out, o):
     out[o + 9], out[o + 10], out[o + 11] = b3, b4, b5
 
 
-@_njit_vec
-def _select_linear(newton, walled_n, thick, modulus, depth, pressure, dp_dd, flag):
-    """``_select``'s per-node arithmetic for the linear law, vectorised over a block of m
-    nodes (no branches but selects): depth (-1 off the field), pressure and dp/dd (0 out of
-    contact and under an edge wall), flag (m,) uint8 1 for the loaded nodes. The same
-    operations on each node as ``_select``'s."""
-    for i in range(newton.shape[1]):
-        d = newton[0, i]
-        d = d if abs(d) < np.inf else -1.0  # off the field: out of contact
-        depth[i] = d
-        ok = (d > 0.0) & (walled_n[i] == 0)
-        h = thick[i]
-        pr = modulus * d / h
-        dp = modulus / h
-        pressure[i] = pr if ok else 0.0
-        dp_dd[i] = dp if ok else 0.0
-        flag[i] = ok & (pr > 0.0)
-
-
-@_njit
-def _select_log(newton, walled_n, thick, modulus, depth, pressure, dp_dd, flag):
-    """``_select_linear`` for the log law (scalar: the libm log1p of ``_select``)."""
-    s0 = 0.9  # foundation.LOG_LAW_LINEAR_FROM
-    for i in range(newton.shape[1]):
-        d = newton[0, i]
-        if not np.isfinite(d):
-            d = -1.0
-        depth[i] = d
-        pressure[i] = 0.0
-        dp_dd[i] = 0.0
-        flag[i] = 0
-        if walled_n[i] or d <= 0.0:
-            continue
-        h = thick[i]
-        s = d / h
-        sm = min(s, s0)
-        p_in = -modulus * math.log1p(-sm)
-        dp = modulus / (h * (1.0 - sm))
-        pr = p_in if s < s0 else p_in + dp * (d - s0 * h)
-        pressure[i] = pr
-        dp_dd[i] = dp
-        flag[i] = pr > 0.0
-
-
-@_njit
-def _select_fast(
-    newton, walled_n, b0, pos, nrm, area, thick, modulus, log_law, depth, pressure, dp_dd,
-    walled, nw, nc, flag, idx, t,
-):  # fmt: skip
-    """``_select`` without fixed nodes, in three loops: the per-node arithmetic vectorised
-    (``_select_linear``; ``_select_log`` for the log law), the walled and loaded nodes
-    listed without branches, then the loaded nodes' inputs copied into the table t in node
-    order: the same values in the same places as ``_select``'s. ``_select``'s branches on
-    each node's contact cost about 40 ns a node; these loops about 11 ns a node (the
-    largest 10k band, hot).
-
-    The nodes are b0..b0 + m of the band (m = newton.shape[1]; pos, nrm, area, thick,
-    depth, pressure, dp_dd those nodes' rows, walled the band's list), counted on from nw
-    walled and nc loaded nodes before them; flag (m,) uint8 and idx (m,) int scratch.
-    Returns the new (nw, nc)."""
-    m = newton.shape[1]
-    if log_law:
-        _select_log(newton, walled_n, thick, modulus, depth, pressure, dp_dd, flag)
-    else:
-        _select_linear(newton, walled_n, thick, modulus, depth, pressure, dp_dd, flag)
-    nl = 0
-    for i in range(m):
-        idx[nl] = i
-        nl += flag[i]
-        walled[nw] = b0 + i
-        nw += walled_n[i]
-    CN = CHUNK_NODES
-    for j in range(nl):
-        i = idx[j]
-        c = nc + j
-        o = CHUNK + (c // CN) * CHUNK_IN + c % CN  # node c's column of the inputs
-        a = area[i]
-        t[o] = depth[i]
-        t[o + 1 * CN] = pressure[i] * a
-        t[o + 2 * CN] = dp_dd[i] * a
-        t[o + 3 * CN] = newton[3, i]
-        t[o + 4 * CN] = newton[4, i]
-        t[o + 5 * CN] = newton[5, i]
-        t[o + 6 * CN] = 0.0
-        t[o + 7 * CN] = nrm[i, 0]
-        t[o + 8 * CN] = nrm[i, 1]
-        t[o + 9 * CN] = nrm[i, 2]
-        t[o + 10 * CN] = pos[i, 0]
-        t[o + 11 * CN] = pos[i, 1]
-        t[o + 12 * CN] = pos[i, 2]
-    return nw, nc + nl
-
-
 @_njit
 def _sums(table, nc, rot, org, slip_map, org0, mu, eps, gen, kc):
     """gen (6,) and kc (6, 6) out: the loads of ``_contact`` from the nc loaded nodes whose
-    inputs ``_select`` (or ``_select_fast``) wrote into the table: the terms and sums chunk
+    inputs ``_select`` wrote into the table: the terms and sums chunk
     by chunk in node order (``_terms``, ``_sum_rows*``, ``_sum_products2``), the moment-arm
     term and the friction stiffness's diag(A, A)."""
     s = np.zeros(33)  # with friction, s[j]: the sum of the terms' row 18 + j
@@ -847,8 +754,6 @@ def _evaluate(
     walled_n,
     ptrs,
     table,
-    flag,
-    idx,
     depth,
     pressure,
     dp_dd,
@@ -858,10 +763,9 @@ def _evaluate(
 ):
     """One evaluation in one compiled call: ``_to_femoral``, the two Newton passes with
     numpy's own arctan2 loop between them (``numpy_atan2``: at address atan2_fn, numpy's
-    bits), and ``_contact``'s passes with its per-node pass vectorised (``_select_fast``);
-    the same operations as ``loads``' separate calls, without the returns to Python between
-    them. Arguments: those of the pieces (``loads``); ptrs (7,) int64 scratch of the
-    arctan2 call, table ``_contact``'s, flag (k,) uint8 and idx (k,) int ``_select_fast``'s.
+    bits), and ``_contact``; the same operations as ``loads``' separate calls, without the
+    returns to Python between them. Arguments: those of the pieces (``loads``); ptrs (7,)
+    int64 scratch of the arctan2 call, table ``_contact``'s.
     slip_map (3, 3): R R0^T, computed here from rot0 (``_slip_map``, numpy's rounding) when
     slip_in_kernel, else given. Returns ``_contact``'s count of walled nodes.
 
@@ -876,12 +780,14 @@ def _evaluate(
     _newton(pose_T, s0, s1, cell, base, corners, walled_n, flat, wall_cell, grid, nx, nt, lay)
     numpy_atan2.arctan2_into(atan2_fn, atan2_data, s1[1], s1[2], s1[1], ptrs)
     _newton(pose_T, s1, s0, cell, base, corners, walled_n, flat, wall_cell, grid, nx, nt, lay)
-    nw, nc = _select_fast(
-        s0, walled_n, 0, pos, nrm, area, thick, modulus, log_law, depth, pressure, dp_dd,
-        walled, 0, 0, flag, idx, table,
+    no_index = np.empty(0, dtype=np.int64)
+    no_depth = np.empty(0)
+    no_normal = np.empty((0, 3))
+    args = (s0, walled_n, pos, nrm, area, thick, rot, org, slip_map, org0, modulus, log_law)
+    return _contact(
+        *args, mu, eps, no_index, no_depth, no_normal, depth, pressure, dp_dd, walled, gen, kc,
+        table,
     )  # fmt: skip
-    _sums(table, nc, rot, org, slip_map, org0, mu, eps, gen, kc)
-    return nw
 
 
 #: Nodes per leaf of the band search's spatial index (about: a leaf is a cube of side
@@ -2217,8 +2123,7 @@ def _work(foundation, k: int) -> tuple:
     (3, k), corners (4, k), base (k,) int, walled flags (k,) bool, walled nodes (k,) int,
     the rows of the states that arctan2 takes and writes (y, z of state 0, of state 1) and
     the (7,) int64 scratch of ``numpy_atan2.arctan2_into``, ``_contact``'s tables
-    (``_table_size``), ``_select_fast``'s flags (k,) uint8 and indices (k,) int, and the
-    (3, 3) slip map R R0^T.
+    (``_table_size``), and the (3, 3) slip map R R0^T.
 
     Rows of k values (structure of arrays), each block contiguous: the Newton loops run
     along contiguous rows, which LLVM vectorises.
@@ -2229,10 +2134,10 @@ def _work(foundation, k: int) -> tuple:
     room = getattr(foundation, "_kernel_work_room", None)
     if room is None or room[0] < k:
         n = max(int(k * BAND_ROOM), 16)
-        room = (n, np.empty(25 * n), np.empty(3 * n, dtype=np.int64), np.empty(n, np.bool_))
-        room += (np.empty(_table_size(n)), np.empty(n, np.uint8))
+        room = (n, np.empty(25 * n), np.empty(2 * n, dtype=np.int64), np.empty(n, np.bool_))
+        room += (np.empty(_table_size(n)),)
         foundation._kernel_work_room = room
-    _, flt, ints, flags, _, loaded = room
+    _, flt, ints, flags, _ = room
     blocks, start = [], 0
     for rows in (6, 6, 6, 3, 4):
         blocks.append(flt[start : start + rows * k].reshape(rows, k))
@@ -2241,7 +2146,7 @@ def _work(foundation, k: int) -> tuple:
     atan = (s0[1], s0[2], s1[1], s1[2])
     ptrs = np.zeros(7, dtype=np.int64)
     work = (pose_T, s0, s1, cell, corners, ints[:k], flags[:k], ints[k : 2 * k], atan, ptrs)
-    work += (room[4], loaded[:k], ints[2 * k : 3 * k], np.empty((3, 3)))
+    work += (room[4], np.empty((3, 3)))
     foundation._kernel_work = (k, work)
     return work
 
@@ -2270,12 +2175,12 @@ def loads(foundation, rotation, origin, nodes, prev, mu: float, eps_mm: float):
     modulus, log_law = float(foundation.modulus), foundation.law == "log"
     k = len(nodes.positions)
     work = _work(foundation, k)
-    pose_T, s0, s1, cell, corners, base, walled_n, walled, atan, ptrs, table, flag, idx = work[:13]
+    pose_T, s0, s1, cell, corners, base, walled_n, walled, atan, ptrs, table = work[:11]
     y0, z0, y1, z1 = atan
     atan2 = (_ATAN2[0] if _ATAN2 else _atan2_loop()) if USE_NUMPY_LOOP else None
     slip_in_kernel = atan2 is not None and (_SLIP_OK[0] if _SLIP_OK else _slip_ok())
     # numpy's product, the reference path's rounding (or the kernel's: the same bits)
-    slip_map = work[13] if slip_in_kernel else rot @ rot0.T
+    slip_map = work[11] if slip_in_kernel else rot @ rot0.T
     buf = np.empty(3 * k + 42)
     d, pressure, dp = buf[:k], buf[k : 2 * k], buf[2 * k : 3 * k]
     gen, kc = buf[3 * k : 3 * k + 6], buf[3 * k + 6 :].reshape(6, 6)
@@ -2285,8 +2190,8 @@ def loads(foundation, rotation, origin, nodes, prev, mu: float, eps_mm: float):
             pos, nrm, nodes.areas, nodes.thickness, rot, org, slip_map, rot0, slip_in_kernel,
             org0, modulus, log_law, float(mu), float(eps_mm), flat, wall_cell, grid, nx, nt,
             lay, *atan2,
-            pose_T, s0, s1, cell, base, corners, walled_n, ptrs, table, flag, idx, d,
-            pressure, dp, walled, gen, kc,
+            pose_T, s0, s1, cell, base, corners, walled_n, ptrs, table, d, pressure, dp,
+            walled, gen, kc,
         )  # fmt: skip
     else:
         field = (flat, wall_cell, grid, nx, nt, lay)

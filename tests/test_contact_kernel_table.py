@@ -26,8 +26,7 @@ from adaptive_wear.simulator import CycleSolver
 pytestmark = pytest.mark.skipif(not contact_kernel.AVAILABLE, reason="numba not installed")
 
 _PIECES = (
-    "_select", "_select_fast", "_select_linear", "_select_log", "_terms", "_sum_rows",
-    "_sum_rows2", "_sum_products2", "_sums", "_contact",
+    "_select", "_terms", "_sum_rows", "_sum_rows2", "_sum_products2", "_sums", "_contact",
 )  # fmt: skip
 
 
