@@ -656,10 +656,13 @@ START_METHOD = "fork" if sys.platform.startswith("linux") else "spawn"
 #: A one-cycle study on a forking pool of N workers: N - 1 forked children and this
 #: process compute (:func:`_run_shared`); False: N children, this process waits.
 PARENT_COMPUTES = True
-#: Fork the children straight after :func:`_prepare` (True), or after this process ran
-#: the first sample (False: session 6's order, kept for comparisons): the first sample's
-#: 0.2-0.3 s then run beside the children instead of before them (issue 15).
-FORK_BEFORE_FIRST_SAMPLE = True
+#: Fork the children straight after :func:`_prepare` (True: the first sample's 0.2-0.3 s
+#: run beside the children instead of before them), or after this process ran the first
+#: sample (False, session 6's order). Measured in session 7 (48 demo samples on 2 workers,
+#: five alternating rounds at load 2.5-2.9): True took 9.7-14.2 s and 9.9-14.4 CPU s,
+#: False 9.1-13.1 s and 9.5-13.7 CPU s, slower in four rounds of five; the gain is not
+#: shown, so the default stays session 6's order (issue 15, docs/speed.md).
+FORK_BEFORE_FIRST_SAMPLE = False
 
 
 def preload_kernels() -> int:
@@ -1213,7 +1216,7 @@ def _run_sweep(plan, out, executor, scheduler, t0, *, workers, resume, retry_fai
             elif tasks and shared:
                 # the tables the kernels build on the field at their first call were built
                 # by _prepare, so the children inherit them (one copy in memory for all
-                # processes): fork at once, and this process computes while they start
+                # processes) whether they fork before or after this process's first sample
                 first = 0 if FORK_BEFORE_FIRST_SAMPLE else 1
                 _run_inprocess(tasks[:first], case, on_record)
                 rest = tasks[first:]
