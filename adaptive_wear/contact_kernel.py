@@ -1489,21 +1489,7 @@ def _cached_band(
                     count += 1
                     continue
         exact += 1
-        th = math.atan2(-py, -pz)
-        ft = (th - t0) * st
-        if not ((ft >= -lay) and (ft < nt - 1 + lay)):
-            continue
-        it = math.floor(ft)
-        base = (ix + lay) * row + (int(it) + lay)
-        r00 = flat[base]
-        r01 = flat[base + 1]
-        r10 = flat[base + row]
-        r11 = flat[base + row + 1]
-        u = fx - ix
-        w = ft - it
-        a = r00 + u * (r10 - r00)
-        b = r01 + u * (r11 - r01)
-        if rho - (a + w * (b - a)) < margin:
+        if _exact_below(py, pz, fx, ix, rho, flat, row, lay, t0, st, nt, margin):
             out[count] = idx[j]
             count += 1
     counts[0] = tested

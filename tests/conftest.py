@@ -77,6 +77,41 @@ def write_case(path, case_or_dict) -> Path:
     return p
 
 
+def coarse_model(path=DEMO):
+    """(CycleModel, Foundation) of :func:`coarse_case` at ``path``: its geometry built, the
+    cycle model and the insert's elastic foundation."""
+    from adaptive_wear.cycle import CycleModel
+    from adaptive_wear.geometry import build_geometry
+
+    case = coarse_case(path)
+    geometry = build_geometry(case)
+    model = CycleModel(case, geometry)
+    fd = model.foundation(geometry.insert.mesh, geometry.articular_nodes, geometry.thickness_mm)
+    return model, fd
+
+
+#: a two-parameter study of the demo (the sweep tests)
+SWEEP_VARY = [
+    ("simulator.friction", "uniform(0.02, 0.08)"),
+    ("simulator.load_offset_ml_mm", "normal(4.4, 0.8)"),
+]
+
+
+def coarse_demo_file(directory, *, steps: int) -> Path:
+    """The demo's case file with 2 mm meshes and ``steps`` steps a cycle, written into
+    ``directory`` as coarse.toml (a sweep reads its case from the file)."""
+    text = DEMO.read_text()
+    for a, b in {
+        "edge_length_mm = 1.0": "edge_length_mm = 2.0",
+        "steps_per_cycle = 100": f"steps_per_cycle = {steps}",
+    }.items():
+        assert a in text
+        text = text.replace(a, b)
+    p = Path(directory) / "coarse.toml"
+    p.write_text(text)
+    return p
+
+
 @pytest.fixture(scope="session")
 def coarse_demo():
     """The coarse demo case (displacement control)."""

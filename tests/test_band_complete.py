@@ -18,21 +18,16 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import DEMO, coarse_case
+from conftest import DEMO, coarse_model
 
 from adaptive_wear import contact_kernel
-from adaptive_wear.cycle import CycleModel
 from adaptive_wear.foundation import EDGE_LAYERS, Foundation
-from adaptive_wear.geometry import build_geometry
 from adaptive_wear.simulator import CycleSolver, pose_transform
 
 
 @pytest.fixture(scope="module")
 def demo():
-    case = coarse_case(DEMO)
-    geometry = build_geometry(case)
-    model = CycleModel(case, geometry)
-    fd = model.foundation(geometry.insert.mesh, geometry.articular_nodes, geometry.thickness_mm)
+    model, fd = coarse_model(DEMO)
     return model, fd
 
 

@@ -23,12 +23,10 @@ import math
 
 import numpy as np
 import pytest
-from conftest import DEMO, coarse_case, jittered_foundation
+from conftest import DEMO, coarse_model, jittered_foundation
 
 from adaptive_wear import contact_kernel
-from adaptive_wear.cycle import CycleModel
 from adaptive_wear.foundation import Foundation
-from adaptive_wear.geometry import build_geometry
 from adaptive_wear.simulator import CycleSolver, pose_transform
 
 pytestmark = pytest.mark.skipif(not contact_kernel.AVAILABLE, reason="numba not installed")
@@ -36,10 +34,7 @@ pytestmark = pytest.mark.skipif(not contact_kernel.AVAILABLE, reason="numba not 
 
 @pytest.fixture(scope="module")
 def demo():
-    case = coarse_case(DEMO)
-    geometry = build_geometry(case)
-    model = CycleModel(case, geometry)
-    fd = model.foundation(geometry.insert.mesh, geometry.articular_nodes, geometry.thickness_mm)
+    model, fd = coarse_model(DEMO)
     return CycleSolver(fd, origin_T=model.origin_T, setup=model.setup)
 
 

@@ -17,18 +17,13 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import DEMO, DEMO_FORCE, coarse_case
+from conftest import DEMO, DEMO_FORCE, coarse_model
 
-from adaptive_wear.cycle import CycleModel
-from adaptive_wear.geometry import build_geometry
 from adaptive_wear.simulator import CycleSolver, pose_transform
 
 
 def _solver(path):
-    case = coarse_case(path)
-    geometry = build_geometry(case)
-    model = CycleModel(case, geometry)
-    fd = model.foundation(geometry.insert.mesh, geometry.articular_nodes, geometry.thickness_mm)
+    model, fd = coarse_model(path)
     return model, CycleSolver(fd, origin_T=model.origin_T, setup=model.setup)
 
 

@@ -16,12 +16,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import DEMO, DEMO_FORCE, coarse_case
+from conftest import DEMO, DEMO_FORCE, coarse_model
 
 from adaptive_wear import contact_kernel
-from adaptive_wear.cycle import CycleModel
 from adaptive_wear.foundation import rotation_matrix
-from adaptive_wear.geometry import build_geometry
 from adaptive_wear.simulator import (
     FRICTION_SLIP_REGULARISATION_MM,
     CycleSolver,
@@ -34,10 +32,7 @@ pytestmark = pytest.mark.skipif(not contact_kernel.AVAILABLE, reason="numba not 
 
 
 def _solver(path):
-    case = coarse_case(path)
-    geometry = build_geometry(case)
-    model = CycleModel(case, geometry)
-    fd = model.foundation(geometry.insert.mesh, geometry.articular_nodes, geometry.thickness_mm)
+    model, fd = coarse_model(path)
     return CycleSolver(fd, origin_T=model.origin_T, setup=model.setup)
 
 

@@ -22,12 +22,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import DEMO, coarse_case, jittered_foundation
+from conftest import DEMO, coarse_model, jittered_foundation
 
 from adaptive_wear import contact_kernel
-from adaptive_wear.cycle import CycleModel
 from adaptive_wear.foundation import Foundation
-from adaptive_wear.geometry import build_geometry
 from adaptive_wear.simulator import CycleSolver, pose_transform
 
 pytestmark = pytest.mark.skipif(not contact_kernel.AVAILABLE, reason="numba not installed")
@@ -37,10 +35,7 @@ MU, EPS_MM = 0.04, 1e-3
 
 @pytest.fixture(scope="module")
 def jittered():
-    case = coarse_case(DEMO)
-    geometry = build_geometry(case)
-    model = CycleModel(case, geometry)
-    fd = model.foundation(geometry.insert.mesh, geometry.articular_nodes, geometry.thickness_mm)
+    model, fd = coarse_model(DEMO)
     moved = jittered_foundation(fd, seed=11)
     return CycleSolver(moved, origin_T=model.origin_T, setup=model.setup)
 

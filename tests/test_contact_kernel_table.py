@@ -16,11 +16,9 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import DEMO, coarse_case, contact_probes, jittered_foundation
+from conftest import DEMO, coarse_model, contact_probes, jittered_foundation
 
 from adaptive_wear import contact_kernel
-from adaptive_wear.cycle import CycleModel
-from adaptive_wear.geometry import build_geometry
 from adaptive_wear.simulator import CycleSolver
 
 pytestmark = pytest.mark.skipif(not contact_kernel.AVAILABLE, reason="numba not installed")
@@ -32,10 +30,7 @@ _PIECES = (
 
 @pytest.fixture(scope="module")
 def solvers():
-    case = coarse_case(DEMO)
-    geometry = build_geometry(case)
-    model = CycleModel(case, geometry)
-    fd = model.foundation(geometry.insert.mesh, geometry.articular_nodes, geometry.thickness_mm)
+    model, fd = coarse_model(DEMO)
     moved = jittered_foundation(fd, seed=17)
     return [CycleSolver(f, origin_T=model.origin_T, setup=model.setup) for f in (fd, moved)]
 

@@ -17,11 +17,9 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import DEMO, coarse_case, contact_probes, jittered_foundation
+from conftest import DEMO, coarse_model, contact_probes, jittered_foundation
 
 from adaptive_wear import contact_kernel, numpy_atan2
-from adaptive_wear.cycle import CycleModel
-from adaptive_wear.geometry import build_geometry
 from adaptive_wear.simulator import CycleSolver
 
 pytestmark = pytest.mark.skipif(not contact_kernel.AVAILABLE, reason="numba not installed")
@@ -98,10 +96,7 @@ def test_guard_rejects_another_loop():
 
 
 def _solvers():
-    case = coarse_case(DEMO)
-    geometry = build_geometry(case)
-    model = CycleModel(case, geometry)
-    fd = model.foundation(geometry.insert.mesh, geometry.articular_nodes, geometry.thickness_mm)
+    model, fd = coarse_model(DEMO)
     moved = jittered_foundation(fd, seed=11)
     plain = CycleSolver(fd, origin_T=model.origin_T, setup=model.setup)
     return plain, CycleSolver(moved, origin_T=model.origin_T, setup=model.setup)

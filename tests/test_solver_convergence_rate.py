@@ -17,11 +17,9 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from conftest import DEMO_FORCE, coarse_case
+from conftest import DEMO_FORCE, coarse_model
 
 from adaptive_wear import contact_kernel, simulator
-from adaptive_wear.cycle import CycleModel
-from adaptive_wear.geometry import build_geometry
 from adaptive_wear.simulator import AP, FLEX, IE, STEP_LIMIT, CycleSolver, pose_transform
 
 #: steps of the 50-step coarse cycle: heel strike, loading, mid-stance, toe-off, swing
@@ -30,10 +28,7 @@ STEPS = (3, 8, 20, 31, 40)
 
 @pytest.fixture(scope="module")
 def force_cycle():
-    case = coarse_case(DEMO_FORCE)
-    geometry = build_geometry(case)
-    model = CycleModel(case, geometry)
-    fd = model.foundation(geometry.insert.mesh, geometry.articular_nodes, geometry.thickness_mm)
+    model, fd = coarse_model(DEMO_FORCE)
     solver = CycleSolver(fd, origin_T=model.origin_T, setup=model.setup)
     result = solver.run(model.inputs)
     poses = result.pose.copy()

@@ -14,32 +14,19 @@ from __future__ import annotations
 
 import sys
 import threading
-from pathlib import Path
 
 import pytest
+from conftest import SWEEP_VARY, coarse_demo_file
 
 from adaptive_wear import sweep
 from adaptive_wear.case import load_case
 
-DEMO = Path(__file__).resolve().parents[1] / "cases" / "demo.toml"
-COARSE = {
-    "edge_length_mm = 1.0": "edge_length_mm = 2.0",
-    "steps_per_cycle = 100": "steps_per_cycle = 60",
-}
-VARY = [
-    ("simulator.friction", "uniform(0.02, 0.08)"),
-    ("simulator.load_offset_ml_mm", "normal(4.4, 0.8)"),
-]
+VARY = SWEEP_VARY
 
 
 @pytest.fixture(scope="module")
 def plan(tmp_path_factory):
-    text = DEMO.read_text()
-    for a, b in COARSE.items():
-        assert a in text
-        text = text.replace(a, b)
-    p = tmp_path_factory.mktemp("case") / "coarse.toml"
-    p.write_text(text)
+    p = coarse_demo_file(tmp_path_factory.mktemp("case"), steps=60)
     return sweep.build_plan(load_case(p), vary=VARY, samples=6, seed=11)
 
 

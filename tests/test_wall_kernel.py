@@ -24,12 +24,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import DEMO, coarse_case
+from conftest import DEMO, coarse_model
 
 from adaptive_wear import contact_kernel, foundation, wall_kernel
-from adaptive_wear.cycle import CycleModel
 from adaptive_wear.foundation import Foundation, rotation_matrix
-from adaptive_wear.geometry import build_geometry
 from adaptive_wear.simulator import CycleSolver, pose_transform
 
 pytestmark = pytest.mark.skipif(not contact_kernel.AVAILABLE, reason="numba not installed")
@@ -41,10 +39,7 @@ ATOL_NORMAL = 1e-12
 @pytest.fixture(scope="module")
 def jittered():
     """The coarse demo's foundation with nodes jittered and normals tilted, and a solver."""
-    case = coarse_case(DEMO)
-    geometry = build_geometry(case)
-    model = CycleModel(case, geometry)
-    fd = model.foundation(geometry.insert.mesh, geometry.articular_nodes, geometry.thickness_mm)
+    model, fd = coarse_model(DEMO)
     rng = np.random.default_rng(11)
     spacing = float(np.sqrt(np.median(fd.areas)))
     pos = fd.positions + rng.uniform(-0.3, 0.3, fd.positions.shape) * spacing
