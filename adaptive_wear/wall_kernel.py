@@ -77,29 +77,8 @@ def _njit_inline(fn):
     )
 
 
-if numba is not None:
-    from llvmlite import ir
-    from numba.core import types
-    from numba.core.extending import intrinsic
-
-    @intrinsic
-    def _fma(typingctx, a, b, c):
-        """a * b + c rounded once (LLVM's fma: the instruction, or libm's fma without it)."""
-        sig = types.float64(types.float64, types.float64, types.float64)
-
-        def codegen(context, builder, signature, args):
-            f64 = ir.DoubleType()
-            fn = builder.module.declare_intrinsic(
-                "llvm.fma", [f64], ir.FunctionType(f64, [f64] * 3)
-            )
-            return builder.call(fn, args)
-
-        return sig, codegen
-
-else:  # pragma: no cover - the numpy reference path runs without numba
-
-    def _fma(a, b, c):
-        return a * b + c
+#: a * b + c rounded once (contact_kernel's LLVM fma intrinsic; a plain sum without numba)
+_fma = contact_kernel._fma
 
 
 @_njit_inline
