@@ -51,10 +51,14 @@ def _study(monkeypatch, tmp_path, names):
 @pytest.mark.skipif(sweep.START_METHOD != "fork", reason="the fake workers need fork")
 def test_a_long_queue_is_shared_although_the_first_cases_were_slow(monkeypatch, tmp_path):
     # a0 and b0 start both workers (each a build and the one-time costs: 0.82 s), c0 is a
-    # later build (0.22 s), b1 ends B; 20 A cases (0.4 s) are left to A's worker: a build
-    # here (0.2 s) and half of them end the study sooner. Counting the first cases as
-    # builds (median 0.8 s) the free worker would wait and idle
-    names = ["a0", "b0", "c0", "b1"] + [f"a{k}" for k in range(1, 21)]
+    # later build (0.22 s), b1 ends B; 40 A cases (0.8 s) are left to A's worker: a build
+    # here (0.2 s) and half of them end the study sooner. The free worker decides once c0
+    # is built, after A ran the cases that fit in that time and the processes' latency
+    # (about 11 on a loaded machine: CI at 6185347 saw 9 of 20 left and no share), so about
+    # 29 are left: sharing pays above 11 (0.22 s against 0.02 s a case), and counting the
+    # first cases as builds (median 0.8 s) it would pay only above 41: the worker would
+    # wait and idle
+    names = ["a0", "b0", "c0", "b1"] + [f"a{k}" for k in range(1, 41)]
     builds = _study(monkeypatch, tmp_path, names)
     assert sorted(g for _, g in builds) == ["a", "a", "b", "c"], builds
 
