@@ -118,6 +118,22 @@ def coarse_demo():
     return coarse_case(DEMO)
 
 
+def foundation_copy(fd, *, positions=None, normals=None, areas=None):
+    """A new Foundation with ``fd``'s data (and none of its kept caches or scratch), with
+    ``positions`` (n, 3) mm, ``normals`` (n, 3) or ``areas`` (n,) mm^2 replaced if given."""
+    from adaptive_wear.foundation import Foundation
+
+    return Foundation(
+        positions=fd.positions if positions is None else positions,
+        normals=fd.normals if normals is None else normals,
+        areas=fd.areas if areas is None else areas,
+        thickness=fd.thickness,
+        modulus_MPa=fd.modulus,
+        law=fd.law,
+        field=fd.field,
+    )
+
+
 def jittered_foundation(fd, *, seed: int, normals_first: bool = True):
     """``fd`` (a Foundation) with its nodes jittered like an irregular CAD mesh, node by node.
 
@@ -131,8 +147,6 @@ def jittered_foundation(fd, *, seed: int, normals_first: bool = True):
     """
     import numpy as np
 
-    from adaptive_wear.foundation import Foundation
-
     rng = np.random.default_rng(seed)
     spacing = float(np.sqrt(np.median(fd.areas)))
     if not normals_first:
@@ -141,15 +155,8 @@ def jittered_foundation(fd, *, seed: int, normals_first: bool = True):
     normals /= np.linalg.norm(normals, axis=1)[:, None]
     if normals_first:
         positions = fd.positions + rng.uniform(-0.3, 0.3, fd.positions.shape) * spacing
-    return Foundation(
-        positions=positions,
-        normals=normals,
-        areas=fd.areas * rng.uniform(0.5, 1.5, len(fd.areas)),
-        thickness=fd.thickness,
-        modulus_MPa=fd.modulus,
-        law=fd.law,
-        field=fd.field,
-    )
+    areas = fd.areas * rng.uniform(0.5, 1.5, len(fd.areas))
+    return foundation_copy(fd, positions=positions, normals=normals, areas=areas)
 
 
 def contact_probes(solver, rng, flexion_ml, pushes):

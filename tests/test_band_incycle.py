@@ -23,7 +23,7 @@ import math
 
 import numpy as np
 import pytest
-from conftest import DEMO, coarse_model, jittered_foundation
+from conftest import DEMO, coarse_model, foundation_copy, jittered_foundation
 
 from adaptive_wear import contact_kernel
 from adaptive_wear.foundation import Foundation
@@ -46,15 +46,8 @@ def irregular(demo):
 
 def _copy(fd, positions=None) -> Foundation:
     """A Foundation with fd's data (its own caches), at ``positions`` if given."""
-    return Foundation(
-        positions=np.array(fd.positions if positions is None else positions, float),
-        normals=fd.normals,
-        areas=fd.areas,
-        thickness=fd.thickness,
-        modulus_MPa=fd.modulus,
-        law=fd.law,
-        field=fd.field,
-    )
+    at = fd.positions if positions is None else positions
+    return foundation_copy(fd, positions=np.array(at, float))
 
 
 def _numpy_index(fd):

@@ -22,10 +22,9 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import DEMO, coarse_model, jittered_foundation
+from conftest import DEMO, coarse_model, foundation_copy, jittered_foundation
 
 from adaptive_wear import contact_kernel
-from adaptive_wear.foundation import Foundation
 from adaptive_wear.simulator import CycleSolver, pose_transform
 
 pytestmark = pytest.mark.skipif(not contact_kernel.AVAILABLE, reason="numba not installed")
@@ -61,15 +60,7 @@ def cases(jittered):
 
 def _fresh(fd, rot, org, nodes, prev):
     """loads on a copy of the foundation that has never evaluated (no scratch kept)."""
-    copy = Foundation(
-        positions=fd.positions,
-        normals=fd.normals,
-        areas=fd.areas,
-        thickness=fd.thickness,
-        modulus_MPa=fd.modulus,
-        law=fd.law,
-        field=fd.field,
-    )
+    copy = foundation_copy(fd)
     return contact_kernel.loads(copy, rot, org, nodes, prev, MU, EPS_MM)
 
 
