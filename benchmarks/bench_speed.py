@@ -28,6 +28,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
 import subprocess
 import sys
 import tempfile
@@ -40,6 +41,22 @@ BASELINE = "61dffc7"
 #: insert edge length (mm) -> about 2.5k, 10k and 40k articular nodes on the demo insert
 EDGES = {"2.5k": 1.18, "10k": 0.58, "40k": 0.29}
 CASES = {"displacement": "cases/demo.toml", "force": "cases/demo_force.toml"}
+
+#: Issue 15's own measurement of the old code (``bench_cycle.py --quick``, seconds per
+#: cycle; ``bench_sweep.py``'s 2-process row, samples per minute) and its targets. The
+#: issue asks to compare ratios measured in one run because the machine is noisy; its
+#: targets are therefore checked as ratios: new <= target on the issue's machine when
+#: old / new (this run) >= the issue's old figure / target.
+ISSUE_OLD_S = {("displacement", "10k"): 0.61, ("force", "10k"): 1.15}
+ISSUE_OLD_SWEEP_PER_MIN = 270.0
+TARGET_S = {
+    ("displacement", "10k"): 0.15,
+    ("force", "10k"): 0.25,
+    ("displacement", "40k"): 0.6,
+    ("force", "40k"): 0.6,
+}
+TARGET_SWEEP_PER_MIN = 600.0
+TARGET_CORROBORATE_S = 10.0
 
 CHILD = r"""
 import json, resource, sys, time
@@ -128,27 +145,29 @@ def measure(tree: Path, case: str, edge: float, repeats: int, *, numba: bool = T
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
-def sweep_rate(tree: Path, samples: int) -> tuple[float, float]:
-    """(whole study, steady state) samples per minute of ``tree``'s own bench_sweep.py on
-    2 workers: the study's wall time with start-up and outputs, and the workers' samples
-    after their first."""
+def sweep_rate(tree: Path, samples: int) -> dict:
+    """``tree``'s own bench_sweep.py as the README ran it when the issue was filed (1 and
+    then 2 workers): the 2-worker row's whole-study samples per minute (start-up and
+    outputs included) and, where that version reports it, the steady state (each worker's
+    samples after its first). Columns are read by their headings: the old script has no
+    CPU or steady-state column."""
     out = subprocess.run(
-        [
-            sys.executable,
-            str(tree / "benchmarks" / "bench_sweep.py"),
-            "--samples",
-            str(samples),
-            "--workers",
-            "2",
-        ],
+        [sys.executable, str(tree / "benchmarks" / "bench_sweep.py"), "--samples", str(samples)],
         capture_output=True,
         text=True,
         check=True,
         cwd=tree,
         env=child_env(tree),
     )
-    row = out.stdout.strip().splitlines()[-1].split()
-    return float(row[-4]), float(row[-3])
+    lines = [x for x in out.stdout.splitlines() if x.strip()]
+    heading = re.split(r"\s{2,}", next(x for x in lines if x.startswith("backend")).strip())
+    row = re.split(r"\s{2,}", lines[-1].strip())
+    values = dict(zip(heading, row, strict=False))  # a row may end in "rows identical"
+    steady = values.get("steady/min")
+    return {
+        "per_min": float(values["samples/min"]),
+        "steady_per_min": None if steady is None else float(steady),
+    }
 
 
 def corroborate_s(tree: Path) -> float:
@@ -165,6 +184,95 @@ def corroborate_s(tree: Path) -> float:
 
 def worst_rate_difference(a: dict, b: dict) -> float:
     return max(abs(a[k] - b[k]) / abs(b[k]) for k in b if k in a and b[k])
+
+
+def target_rows(rows: dict, sweep, corroborate_wall_s, *, sweep_samples: int) -> list[dict]:
+    """Issue 15's targets against this run, as ratios to the old code measured beside.
+
+    The issue measured the old code at ``ISSUE_OLD_S`` (10k nodes only). A target t is met
+    when old / new in this run is at least issue_old / t: the new code would then take at
+    most t where the old code took the issue's figure. The 40k targets use the 10k row's
+    machine factor of the same control mode (old s now / the issue's old s): assumed, not
+    measured by the issue, that the machine is as much slower at 40k as at 10k. The
+    verdict takes the smaller of the wall and the CPU ratio."""
+    out = []
+    for (mode, size), target in TARGET_S.items():
+        if (mode, size) not in rows or (mode, "10k") not in rows:
+            continue
+        r_old, r_new = rows[mode, size]
+        issue_old_10k = ISSUE_OLD_S[mode, "10k"]
+        factor = rows[mode, "10k"][0]["cycle_s"] / issue_old_10k  # this machine / the issue's
+        issue_old = r_old["cycle_s"] / factor
+        wall = r_old["cycle_s"] / r_new["cycle_s"]
+        cpu = r_old["cycle_cpu_s"] / r_new["cycle_cpu_s"]
+        out.append(
+            {
+                "target": f"{size} {mode} <= {target:g} s",
+                "issue_old": f"{issue_old:.2f} s" + ("" if size == "10k" else " (est.)"),
+                "needed": issue_old / target,
+                "wall": wall,
+                "cpu": cpu,
+                "now": f"{r_new['cycle_s']:.3f} s",
+                "scaled": f"{r_new['cycle_s'] / factor:.3f} s",
+                "met": min(wall, cpu) >= issue_old / target,
+            }
+        )
+    if sweep is not None:
+        s_old, s_new = sweep
+        factor = ISSUE_OLD_SWEEP_PER_MIN / s_old["per_min"]
+        ratio = s_new["per_min"] / s_old["per_min"]
+        needed = TARGET_SWEEP_PER_MIN / ISSUE_OLD_SWEEP_PER_MIN
+        out.append(
+            {
+                "target": f"sweep ({sweep_samples} samples) >= {TARGET_SWEEP_PER_MIN:g}/min",
+                "issue_old": f"{ISSUE_OLD_SWEEP_PER_MIN:g}/min",
+                "needed": needed,
+                "wall": ratio,
+                "cpu": None,
+                "now": f"{s_new['per_min']:.0f}/min",
+                "scaled": f"{s_new['per_min'] * factor:.0f}/min",
+                "met": ratio >= needed,
+            }
+        )
+    if corroborate_wall_s is not None:
+        out.append(
+            {
+                "target": f"cold corroborate <= {TARGET_CORROBORATE_S:g} s (absolute)",
+                "issue_old": "-",
+                "needed": None,
+                "wall": None,
+                "cpu": None,
+                "now": f"{corroborate_wall_s:.1f} s",
+                "scaled": "-",
+                "met": corroborate_wall_s <= TARGET_CORROBORATE_S,
+            }
+        )
+    return out
+
+
+def print_targets(rows: dict, sweep, corroborate_wall_s, *, sweep_samples: int) -> None:
+    table = target_rows(rows, sweep, corroborate_wall_s, sweep_samples=sweep_samples)
+    if not table:
+        return
+    print()
+    print(
+        "| target | old, issue's machine | old/new needed | old/new wall | old/new CPU "
+        "| new here | new on the issue's machine | met |"
+    )
+    print("|---|---|---|---|---|---|---|---|")
+
+    def ratio(x):
+        return "-" if x is None else f"{x:.2f}"
+
+    for r in table:
+        print(
+            f"| {r['target']} | {r['issue_old']} | {ratio(r['needed'])} | {ratio(r['wall'])} "
+            f"| {ratio(r['cpu'])} | {r['now']} | {r['scaled']} | {'yes' if r['met'] else 'no'} |"
+        )
+    print(
+        "old/new needed: the issue's old figure over the target; new on the issue's machine: "
+        "new x (the issue's old figure / old here)"
+    )
 
 
 def main(argv=None) -> int:
@@ -189,11 +297,13 @@ def main(argv=None) -> int:
             "| new solver s | it/step old/new | evals old/new | peak MB old/new | rates |"
         )
         print("|---|---|---|---|---|---|---|---|---|---|---|---|")
+        rows: dict[tuple[str, str], tuple[dict, dict]] = {}
         for mode, case in CASES.items():
             for size in sizes:
                 edge = EDGES[size]
                 r_old = measure(old, case, edge, args.repeats)
                 r_new = measure(ROOT, case, edge, args.repeats)
+                rows[mode, size] = (r_old, r_new)
                 r_np = None
                 if not args.no_numpy:
                     r_np = measure(ROOT, case, edge, args.repeats, numba=False)
@@ -215,18 +325,27 @@ def main(argv=None) -> int:
             "sensitive to a loaded machine; rates: largest relative difference of any law's "
             "rate, new against old"
         )
+        sweep = corroborate = None
         if not args.skip_sweep:
-            s_old = sweep_rate(old, args.sweep_samples)
-            s_new = sweep_rate(ROOT, args.sweep_samples)
+            sweep = (sweep_rate(old, args.sweep_samples), sweep_rate(ROOT, args.sweep_samples))
+            s_old, s_new = sweep
+            steady = (
+                ""
+                if s_old["steady_per_min"] is None
+                else f"old {s_old['steady_per_min']:.0f}/min, "
+            )
             print(
-                f"sweep, demo, {args.sweep_samples} single-cycle samples, 2 workers, whole "
-                f"study (start-up and outputs included): old {s_old[0]:.0f}/min, new "
-                f"{s_new[0]:.0f}/min; steady state: old {s_old[1]:.0f}/min, new "
-                f"{s_new[1]:.0f}/min",
+                f"sweep, demo, {args.sweep_samples} single-cycle samples, 2 workers (after a "
+                f"1-worker run, as bench_sweep.py runs by default), whole study (start-up and "
+                f"outputs included): old {s_old['per_min']:.0f}/min, new "
+                f"{s_new['per_min']:.0f}/min; steady state: {steady}new "
+                f"{s_new['steady_per_min']:.0f}/min",
                 flush=True,
             )
         if not args.skip_corroborate:
-            print(f"corroborate cases/library (new): {corroborate_s(ROOT):.1f} s wall")
+            corroborate = corroborate_s(ROOT)
+            print(f"corroborate cases/library (new): {corroborate:.1f} s wall")
+        print_targets(rows, sweep, corroborate, sweep_samples=args.sweep_samples)
     load = " ".join(f"{x:.1f}" for x in os.getloadavg())
     print(f"load average after: {load}")
     return 0
