@@ -159,7 +159,13 @@ def sweep_rate(tree: Path, samples: int) -> dict:
         cwd=tree,
         env=child_env(tree),
     )
-    lines = [x for x in out.stdout.splitlines() if x.strip()]
+    return sweep_row(out.stdout)
+
+
+def sweep_row(stdout: str) -> dict:
+    """The last row of a bench_sweep.py table, read by its headings (columns are separated
+    by at least two spaces; the old script's have no CPU or steady-state column)."""
+    lines = [x for x in stdout.splitlines() if x.strip()]
     heading = re.split(r"\s{2,}", next(x for x in lines if x.startswith("backend")).strip())
     row = re.split(r"\s{2,}", lines[-1].strip())
     values = dict(zip(heading, row, strict=False))  # a row may end in "rows identical"
