@@ -771,7 +771,11 @@ def _evaluate(
 
     An entry point for compiled callers: all of ``loads`` but its edge-wall pass (needed
     when the count returned is not 0), with the arguments ``loads`` passes (``field_grid``,
-    ``numpy_atan2.loop()``, ``_work``); outputs depth, pressure, dp_dd, walled, gen, kc."""
+    ``numpy_atan2.loop()``, ``_work``); outputs depth, pressure, dp_dd, walled, gen, kc.
+    ``wall_kernel.evaluate`` takes the same arguments plus two (the root search's
+    parameters ``wall_kernel._tables(field, 2)[2]`` and ``_work(...)[12]``) and does the
+    edge-wall pass too (returns 0 then): what ``loads`` calls (session 8; this signature
+    is unchanged)."""
 
     if slip_in_kernel:
         _slip_map(rot, rot0, slip_map)
@@ -2109,7 +2113,8 @@ def _work(foundation, k: int) -> tuple:
     (3, k), corners (4, k), base (k,) int, walled flags (k,) bool, walled nodes (k,) int,
     the rows of the states that arctan2 takes and writes (y, z of state 0, of state 1) and
     the (7,) int64 scratch of ``numpy_atan2.arctan2_into``, ``_contact``'s tables
-    (``_table_size``), and the (3, 3) slip map R R0^T.
+    (``_table_size``), the (3, 3) slip map R R0^T, and the (k,) int scratch of the
+    walled nodes' rows (``wall_kernel.evaluate``).
 
     Rows of k values (structure of arrays), each block contiguous: the Newton loops run
     along contiguous rows, which LLVM vectorises.
@@ -2120,7 +2125,7 @@ def _work(foundation, k: int) -> tuple:
     room = getattr(foundation, "_kernel_work_room", None)
     if room is None or room[0] < k:
         n = max(int(k * BAND_ROOM), 16)
-        room = (n, np.empty(25 * n), np.empty(2 * n, dtype=np.int64), np.empty(n, np.bool_))
+        room = (n, np.empty(25 * n), np.empty(3 * n, dtype=np.int64), np.empty(n, np.bool_))
         room += (np.empty(_table_size(n)),)
         foundation._kernel_work_room = room
     _, flt, ints, flags, _ = room
@@ -2132,7 +2137,7 @@ def _work(foundation, k: int) -> tuple:
     atan = (s0[1], s0[2], s1[1], s1[2])
     ptrs = np.zeros(7, dtype=np.int64)
     work = (pose_T, s0, s1, cell, corners, ints[:k], flags[:k], ints[k : 2 * k], atan, ptrs)
-    work += (room[4], np.empty((3, 3)))
+    work += (room[4], np.empty((3, 3)), ints[2 * k : 3 * k])
     foundation._kernel_work = (k, work)
     return work
 
@@ -2171,7 +2176,19 @@ def loads(foundation, rotation, origin, nodes, prev, mu: float, eps_mm: float):
     d, pressure, dp = buf[:k], buf[k : 2 * k], buf[2 * k : 3 * k]
     gen, kc = buf[3 * k : 3 * k + 6], buf[3 * k + 6 :].reshape(6, 6)
     pos, nrm = nodes.positions, nodes.normals
-    if atan2 is not None:
+    walls = None
+    if atan2 is not None and USE_WALLS_IN_KERNEL:
+        walls = _WALLS[0] if _WALLS else _walls()
+    if walls is not None:
+        # the walled nodes' root search inside the same compiled call (the same outputs)
+        nw = walls.evaluate(
+            pos, nrm, nodes.areas, nodes.thickness, rot, org, slip_map, rot0, slip_in_kernel,
+            org0, modulus, log_law, float(mu), float(eps_mm), flat, wall_cell, grid, nx, nt,
+            lay, *atan2,
+            pose_T, s0, s1, cell, base, corners, walled_n, ptrs, table, d, pressure, dp,
+            walled, gen, kc, walls._tables(foundation.field, 2)[2], work[12],
+        )  # fmt: skip
+    elif atan2 is not None:
         nw = _evaluate(
             pos, nrm, nodes.areas, nodes.thickness, rot, org, slip_map, rot0, slip_in_kernel,
             org0, modulus, log_law, float(mu), float(eps_mm), flat, wall_cell, grid, nx, nt,
@@ -2203,6 +2220,21 @@ def loads(foundation, rotation, origin, nodes, prev, mu: float, eps_mm: float):
         out = (d, pressure, dp, walled, gen, kc, table)
         _contact(*args, fixed, dw, np.ascontiguousarray(nuw), *out)
     return pressure, dp, d, gen, kc
+
+
+#: ``wall_kernel`` when its fused frame changes hold (``_fused_ok``): ``loads`` then calls
+#: ``wall_kernel.evaluate`` (the walled nodes' root search in the same compiled call);
+#: USE_WALLS_IN_KERNEL False keeps ``_evaluate`` and the fallback from Python (tests).
+_WALLS: list = []
+USE_WALLS_IN_KERNEL = True
+
+
+def _walls():
+    from adaptive_wear import wall_kernel
+
+    found = wall_kernel if wall_kernel._fused_ok() else None
+    _WALLS.append(found)
+    return found
 
 
 #: numpy's arctan2 loop for ``_evaluate`` (``numpy_atan2.loop()``), found on first use;

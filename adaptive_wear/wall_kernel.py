@@ -31,6 +31,12 @@ does, instead of raising.
 Cost (docs/speed.md, "Walled-node root search compiled"): a call is one compiled set-up
 and one compiled stage per evaluation of the field, each after one numpy arctan2, instead
 of a dozen numpy calls per evaluation.
+
+``evaluate`` is ``contact_kernel._evaluate`` with this root search inside the same compiled
+call (``_walled_fixed``: the same stages, with numpy's own arctan2 loop called from compiled
+code on the same points and lengths), so that an evaluation with nodes under a wall needs
+neither the return to Python nor a second load pass (docs/speed.md, "Walled nodes inside
+the compiled evaluation (issue 15, session 8)").
 """
 
 from __future__ import annotations
@@ -597,3 +603,106 @@ def penetration(field, rotation, origin, positions, normals, *, iterations: int 
     if k > BUFFERED_NODES:
         return d, (nu if fused else nu @ rotation.T)
     return d.copy(), (nu.copy() if fused else nu @ rotation.T)
+
+
+# the pieces of ``contact_kernel._evaluate`` (module globals: numba resolves them when it
+# compiles ``evaluate``)
+_njit_plain = contact_kernel._njit
+_slip_map = contact_kernel._slip_map
+_to_femoral = contact_kernel._to_femoral
+_newton = contact_kernel._newton
+_contact = contact_kernel._contact
+_arctan2_into = getattr(contact_kernel.numpy_atan2, "arctan2_into", None)
+
+
+@_njit_plain
+def _walled_fixed(
+    walled_n, pos, nrm, rot, org, flat, wall_cell, params, atan2_fn, atan2_data, ptrs,
+    fixed,
+):  # fmt: skip
+    """``Foundation.penetration`` of the band nodes flagged in walled_n (k,) bool, compiled
+    with its arctan2 calls (numpy's loop, ``numpy_atan2``): the same stages and arctan2
+    calls, on the same points and lengths, as ``penetration`` with iterations 2 and the
+    fused frame changes. fixed (k,) int out: -1, or the node's row of the depths and normals
+    returned. Returns (nw, depths (nw,), normals (nw, 3)), nw -1 when ``_start`` declines
+    (a layout numpy's products would treat otherwise: the caller's own fallback then)."""
+    k = walled_n.shape[0]
+    nw = 0
+    for i in range(k):
+        fixed[i] = -1
+        if walled_n[i]:
+            fixed[i] = nw
+            nw += 1
+    pw = np.empty((nw, 3))
+    mw = np.empty((nw, 3))
+    for i in range(k):
+        j = fixed[i]
+        if j >= 0:
+            for c in range(3):
+                pw[j, c] = pos[i, c]
+                mw[j, c] = nrm[i, c]
+    npts = (params.shape[0] - 10) * nw
+    work = np.empty(13 * nw + 9)
+    pts = np.zeros((3, npts))
+    istate = np.empty(_HEAD + 4 * nw, dtype=np.int64)
+    n = _start(pw, mw, rot, org, True, work, pts, istate, params)
+    if n < 0:
+        return -1, work[:0], pw
+    ny, nz, th = pts[0], pts[1], pts[2]
+    full = nw <= SPECULATE_NODES
+    while n:
+        if full:
+            _arctan2_into(atan2_fn, atan2_data, ny, nz, th, ptrs)
+        else:
+            _arctan2_into(atan2_fn, atan2_data, ny[:n], nz[:n], th[:n], ptrs)
+        n = _stage(work, pts, istate, flat, wall_cell, params)
+    return nw, work[6 * nw : 7 * nw], work[7 * nw : 10 * nw].reshape((nw, 3))
+
+
+@_njit_plain
+def evaluate(
+    pos, nrm, area, thick, rot, org, slip_map, rot0, slip_in_kernel, org0, modulus, log_law,
+    mu, eps, flat, wall_cell, grid, nx, nt, lay, atan2_fn, atan2_data, pose_T, s0, s1, cell,
+    base, corners, walled_n, ptrs, table, depth, pressure, dp_dd, walled, gen, kc, params,
+    fixed,
+):  # fmt: skip
+    """``contact_kernel._evaluate`` with the walled nodes' root search in the same call.
+
+    The arguments of ``_evaluate``, then params (``_tables(field, 2)``'s) and fixed (k,)
+    int64 scratch. Where the Newton passes flag nodes under an edge wall, their depths and
+    normals come from the compiled ``Foundation.penetration`` (``_walled_fixed``) and
+    ``_contact`` runs once, with them, instead of once without and again with them after
+    a return to Python (``loads``' fallback): the same arithmetic, the same outputs. Call
+    it only when ``_fused_ok()`` holds (the fused frame changes of ``penetration``).
+    Returns the walled nodes left to the caller's fallback: 0, or ``_contact``'s count
+    when ``_start`` declined (then the outputs are ``_evaluate``'s).
+    """
+    if slip_in_kernel:
+        _slip_map(rot, rot0, slip_map)
+    _to_femoral(pos, nrm, rot, org, pose_T, s0, walled_n)
+    _arctan2_into(atan2_fn, atan2_data, s0[1], s0[2], s0[1], ptrs)
+    _newton(pose_T, s0, s1, cell, base, corners, walled_n, flat, wall_cell, grid, nx, nt, lay)
+    _arctan2_into(atan2_fn, atan2_data, s1[1], s1[2], s1[1], ptrs)
+    _newton(pose_T, s1, s0, cell, base, corners, walled_n, flat, wall_cell, grid, nx, nt, lay)
+    any_walled = False
+    for i in range(walled_n.shape[0]):
+        any_walled = any_walled or walled_n[i]
+    args = (s0, walled_n, pos, nrm, area, thick, rot, org, slip_map, org0, modulus, log_law)
+    if any_walled:
+        nw, dw, nuw = _walled_fixed(
+            walled_n, pos, nrm, rot, org, flat, wall_cell, params, atan2_fn, atan2_data,
+            ptrs, fixed,
+        )  # fmt: skip
+        if nw >= 0:
+            _contact(
+                *args, mu, eps, fixed, dw, nuw, depth, pressure, dp_dd, walled, gen, kc,
+                table,
+            )  # fmt: skip
+            return 0
+    no_index = np.empty(0, dtype=np.int64)
+    no_depth = np.empty(0)
+    no_normal = np.empty((0, 3))
+    return _contact(
+        *args, mu, eps, no_index, no_depth, no_normal, depth, pressure, dp_dd, walled, gen, kc,
+        table,
+    )  # fmt: skip
