@@ -37,7 +37,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from adaptive_wear import contact_kernel, friction_kernel, solver_kernel
+from adaptive_wear import contact_kernel, friction_kernel, solver_kernel, step_kernel
 from adaptive_wear import ligaments as _ligaments
 from adaptive_wear.errors import ConvergenceError
 from adaptive_wear.foundation import (
@@ -757,20 +757,7 @@ class CycleSolver:
             s = self.setup
             rot, org, b = self._pose_scratch
             contact_kernel._pose(q, self.origin_T, float(s.medial_sign), rot, org, b)
-            # the step's constants, checked inline (two cached calls cost more a call)
-            c = self._evaluation_cache
-            if (
-                c is None
-                or c[0] is not inputs
-                or c[1] != step
-                or c[2] is not s
-                or c[3] != self._tray_offset
-                or c[4] != self._slip_torque
-            ):
-                constants = (*self._step_constants(inputs, step), self._applied_parameters())
-                c = (inputs, step, s, self._tray_offset, self._slip_torque, constants)
-                self._evaluation_cache = c
-            eps, w, ap_force, ie_torque, par = c[5]
+            eps, w, ap_force, ie_torque, par = self._evaluation_constants(inputs, step)
             p, dp, d, gen, kc = contact_kernel.loads(
                 self.foundation, rot, org, nodes, prev, mu, eps
             )
@@ -816,6 +803,25 @@ class CycleSolver:
         residual = b.T @ gen + applied
         stiffness = b.T @ kc @ b + _basis_curvature(q, self.setup.medial_sign, gen) + applied_k
         return residual, stiffness, st, force, moment
+
+    def _evaluation_constants(self, inputs: StepInputs, step: int) -> tuple:
+        """(friction regularisation mm, axial N, AP N, IE N m, applied-load parameters) of
+        the step's evaluations, kept while (inputs, step, setup, tray offset, slip torque)
+        stay the same (checked inline: two cached calls cost more an evaluation)."""
+        s = self.setup
+        c = self._evaluation_cache
+        if (
+            c is None
+            or c[0] is not inputs
+            or c[1] != step
+            or c[2] is not s
+            or c[3] != self._tray_offset
+            or c[4] != self._slip_torque
+        ):
+            constants = (*self._step_constants(inputs, step), self._applied_parameters())
+            c = (inputs, step, s, self._tray_offset, self._slip_torque, constants)
+            self._evaluation_cache = c
+        return c[5]
 
     def _step_loads(self, inputs: StepInputs, step: int) -> tuple[float, float, float]:
         """The step's axial force N, AP force N and IE torque N m as the compiled
@@ -996,6 +1002,12 @@ class CycleSolver:
         q = q0.copy()
         prev = pose_transform(q_prev, self.origin_T, self.setup.medial_sign)
         nodes = self._candidates(q)
+        if compiled and self._loop_ready():
+            # the whole loop compiled (step_kernel), back here only for its rare branches
+            done, out = self._compiled_loop(q, prev, nodes, inputs, step, load, patience)
+            if done:
+                return out
+            return self._step_end(prev, inputs, step, load, *out)
         res, kmat, st, force, moment = self._evaluate(q, prev, nodes, inputs, step)
         merit = self._scaled(res, load)
         stale = False  # res was evaluated on a candidate set that has since been refreshed
@@ -1110,6 +1122,15 @@ class CycleSolver:
                 # uses the new band (the exact check of _complete still guards convergence)
                 nodes = self._candidates(q)
                 stale = True
+        return self._step_end(
+            prev, inputs, step, load, q, res, kmat, st, force, moment, merit, it, stale, nodes
+        )
+
+    def _step_end(
+        self, prev, inputs, step, load, q, res, kmat, st, force, moment, merit, it, stale, nodes
+    ):
+        """``solve_step``'s lines after its Newton loop: the last state's re-evaluation when
+        stale, the convergence check, else the ConvergenceError."""
         if stale:
             res, kmat, st, force, moment = self._evaluate(q, prev, nodes, inputs, step)
             merit = self._scaled(res, load)
@@ -1133,6 +1154,151 @@ class CycleSolver:
             residual=merit,
             nodes_in_contact=in_contact,
         )
+
+    def _loop_ready(self) -> bool:
+        """True when ``solve_step`` may run its compiled loop (``step_kernel``): enabled,
+        numpy's arctan2 loop and the compiled slip map available (``loads``' own
+        conditions for its one-call evaluation), no virtual ligaments in force control
+        (their loads are added in Python), and ``_evaluate`` not replaced (instrumented
+        tests and subclasses see every evaluation of the Python loop)."""
+        if not step_kernel.ENABLED or not contact_kernel.USE_NUMPY_LOOP:
+            return False
+        s = self.setup
+        if s.ligaments is not None and s.control == "force":
+            return False
+        if type(self)._evaluate is not _EVALUATE or "_evaluate" in self.__dict__:
+            return False
+        ck = contact_kernel
+        atan2 = ck._ATAN2[0] if ck._ATAN2 else ck._atan2_loop()
+        return atan2 is not None and (ck._SLIP_OK[0] if ck._SLIP_OK else ck._slip_ok())
+
+    def _compiled_loop(self, q, prev, nodes, inputs, step, load, patience):
+        """``solve_step``'s Newton loop through ``step_kernel._run``, resumed after each of
+        its returns to Python as the Python loop would go on. Returns (True, solve_step's
+        result) on convergence, else (False, the state after the loop: q, res, kmat, st,
+        force, moment, merit, it, stale, nodes) for ``_step_end``."""
+        sk = step_kernel
+        s = self.setup
+        free, scale = self._free_i64, self._residual_scale
+        limit = STEP_LIMIT[free]
+        ist = np.zeros(sk.N_INT, dtype=np.int64)
+        fst = np.zeros(sk.N_FLOAT)
+        ist[sk.I_PATIENCE] = -1 if patience is None else patience
+        ist[sk.I_MAX] = s.max_iterations
+        fst[sk.F_RADIUS], fst[sk.F_BEST], fst[sk.F_LOAD] = 1.0, np.inf, load
+        fst[sk.F_TOL], fst[sk.F_REBAND] = s.tolerance, REBAND_MARGINS * self.margin
+        fst[sk.F_LEVER], fst[sk.F_GROWTH] = self._lever_mm, TRUST_GROWTH
+        # the two slots (current, trial); their per-node outputs are new for every band, so
+        # that the state returned stays the caller's
+        g, kk = np.empty((2, 6)), np.empty((2, 6, 6))
+        gen, kc = np.empty((2, 6)), np.empty((2, 6, 6))
+        q_try, dq = np.empty(6), np.empty(len(free))
+        eps, w, ap_force, ie_torque, par = self._evaluation_constants(inputs, step)
+        rot, org, basis = self._pose_scratch
+        ag, ak = self._applied_scratch
+        f = self.foundation
+        flat, wall_cell, grid, nx, nt, lay, _ = contact_kernel.field_grid(f.field)
+        atan2 = contact_kernel._ATAN2[0]
+        modulus, log_law, mu = float(f.modulus), f.law == "log", float(s.friction)
+        rot0, org0 = prev
+        origin, ms = self.origin_T, float(s.medial_sign)
+        # the walled nodes' root search in the kernel when loads would run it there
+        ck = contact_kernel
+        walls = (ck._WALLS[0] if ck._WALLS else ck._walls()) if ck.USE_WALLS_IN_KERNEL else None
+        params = walls._tables(f.field, 2)[2] if walls is not None else _NO_PARAMS
+        walls = walls is not None
+        band = None
+        phase = sk.EVAL_CURRENT
+        while True:
+            if band is not nodes:
+                band = nodes
+                n = len(nodes.positions)
+                out = np.empty((3, 2, n))
+                work = contact_kernel._work(f, n)
+                q_c = np.array(self._candidates_pose)
+            pose_T, s0, s1, cell, corners, base, walled_n, walled, _, ptrs, table = work[:11]
+            slip_map = work[11]
+            fixed = work[12] if walls else _NO_FIXED
+            code = sk._run(
+                phase, ist, fst, q, q_try, dq, q_c, free, limit, scale,
+                origin, ms, rot, org, basis, par, w, ap_force, ie_torque, ag, ak,
+                g, kk, gen, kc, out[0], out[1], out[2],
+                nodes.positions, nodes.normals, nodes.areas, nodes.thickness, slip_map, rot0,
+                org0, modulus, log_law, mu, eps, flat, wall_cell, grid, nx, nt, lay, *atan2,
+                pose_T, s0, s1, cell, base, corners, walled_n, ptrs, table, walled, walls,
+                params, fixed,
+            )  # fmt: skip
+            c = int(ist[sk.I_CUR])
+            if code == sk.WALLED:
+                # loads' reference root search at the walled nodes, then the applied loads
+                slot = 1 - c if ist[sk.I_RESUME] == sk.AFTER_TRIAL else c
+                x = q_try if ist[sk.I_RESUME] == sk.AFTER_TRIAL else q
+                nw = int(ist[sk.I_NW])
+                wi = walled[:nw].copy()
+                dw, nuw = f.penetration(rot, org, contact_kernel._subset(nodes, wi))
+                fixed = np.full(n, -1, dtype=np.int64)
+                fixed[wi] = np.arange(nw)
+                contact_kernel._contact(
+                    s0, walled_n, nodes.positions, nodes.normals, nodes.areas, nodes.thickness,
+                    rot, org, slip_map, org0, modulus, log_law, mu, float(eps), fixed, dw,
+                    np.ascontiguousarray(nuw), out[0, slot], out[1, slot], out[2, slot],
+                    walled, gen[slot], kc[slot], table,
+                )  # fmt: skip
+                solver_kernel._finish_applied(
+                    basis, gen[slot], kc[slot], x, par, w, ap_force, ie_torque, ag, ak,
+                    g[slot], kk[slot],
+                )  # fmt: skip
+                phase = int(ist[sk.I_RESUME])
+                continue
+            if code == sk.SHORTEN:
+                # the Python loop's arithmetic (``**`` is libm's pow, not x * x)
+                n_res, n_try = float(fst[sk.F_NRES]), float(fst[sk.F_NTRY])
+                alpha = float(fst[sk.F_ALPHA])
+                if math.isfinite(n_try):
+                    f0, f1 = n_res**2, n_try**2
+                    alpha *= min(max(f0 / (f0 + f1), 0.1), 0.5)
+                else:
+                    alpha *= 0.5
+                fst[sk.F_ALPHA] = alpha
+                ist[sk.I_TRIAL] += 1
+                phase = sk.TRIAL if ist[sk.I_TRIAL] < 8 else sk.ACCEPT
+                continue
+            it = int(ist[sk.I_IT])
+            if code == sk.REBAND:
+                nodes = self._candidates(q)
+                ist[sk.I_STALE] = 1
+                phase = sk.TOP
+                continue
+            if code == sk.CONVERGED_CHECK:
+                if self._complete(q, nodes.index):
+                    self._converged = (q.copy(), kk[c], inputs, step)
+                    st = _KernelState(out[0, c], out[1, c], out[2, c])
+                    merit = float(fst[sk.F_MERIT])
+                    return True, (q, merit, it - 1, st, gen[c, :3], gen[c, 3:], nodes)
+                # a node outside the candidate band came into contact: widen and go on
+                nodes = self._candidates(q)
+                phase = sk.EVAL_CURRENT
+                continue
+            if code == sk.APPROACH:
+                q[:] = self._approach(q)
+                nodes = self._candidates(q)
+                phase = sk.EVAL_CURRENT
+                continue
+            if code == sk.FALLBACK:
+                status = int(ist[sk.I_STATUS])
+                dq_free = self._fallback_direction(
+                    kk[c], g[c], status, q, prev, nodes, inputs, step
+                )
+                if dq_free is not None:
+                    dq[:] = dq_free
+                    phase = sk.TRIAL_FROM
+                    continue
+            elif code not in (sk.BREAK, sk.END):  # pragma: no cover - a kernel defect
+                raise RuntimeError(f"step_kernel._run returned {code}")
+            stale = bool(ist[sk.I_STALE])
+            st = _KernelState(out[0, c], out[1, c], out[2, c])
+            merit = float(fst[sk.F_MERIT])
+            return False, (q, g[c], kk[c], st, gen[c, :3], gen[c, 3:], merit, it, stale, nodes)
 
     def _fallback_direction(self, kmat, res, status, q, prev, nodes, inputs, step):
         """Newton step (k,) where the compiled solve gave none (``status`` SINGULAR or
@@ -1828,3 +1994,10 @@ class CycleSolver:
             pressure_MPa=pressure,
             slides_mm=slides,
         )
+
+
+#: The solver's own evaluation (``CycleSolver._loop_ready``: a replaced one runs the Python loop).
+_EVALUATE = CycleSolver._evaluate
+#: ``step_kernel._run``'s wall arguments when the walled nodes go back to Python.
+_NO_PARAMS = np.zeros(0)
+_NO_FIXED = np.zeros(0, dtype=np.int64)
