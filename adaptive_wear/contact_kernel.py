@@ -2225,6 +2225,7 @@ def loads(foundation, rotation, origin, nodes, prev, mu: float, eps_mm: float):
 #: ``wall_kernel`` when its fused frame changes hold (``_fused_ok``): ``loads`` then calls
 #: ``wall_kernel.evaluate`` (the walled nodes' root search in the same compiled call);
 #: USE_WALLS_IN_KERNEL False keeps ``_evaluate`` and the fallback from Python (tests).
+#: The compiled step loop (``CycleSolver``, ``step_kernel``) reads the same three names.
 _WALLS: list = []
 USE_WALLS_IN_KERNEL = True
 
