@@ -150,6 +150,23 @@ def step_inputs(case) -> StepInputs:
     return replace(hit, **{k: None if v is None else v.copy() for k, v in vars(hit).items()})
 
 
+def step_inputs_cache() -> list:
+    """This process's cached :func:`step_inputs` values, (key, value) oldest first: what a
+    forked child that built a sweep's first sample sends back (sweep._prepare)."""
+    with _STEP_INPUTS_LOCK:
+        return list(_STEP_INPUTS.items())
+
+
+def add_step_inputs_cache(items) -> None:
+    """Add :func:`step_inputs_cache`'s entries of another process to this one's cache
+    (exact values of the same pure function of their keys); existing entries are kept."""
+    with _STEP_INPUTS_LOCK:
+        for key, value in items:
+            _STEP_INPUTS.setdefault(key, value)
+        while len(_STEP_INPUTS) > STEP_INPUTS_CACHE_SIZE:
+            _STEP_INPUTS.pop(next(iter(_STEP_INPUTS)))
+
+
 def _step_inputs_args(case) -> tuple:
     """Everything :func:`step_inputs` reads of a case, in :func:`_step_inputs_of`'s order."""
     sim = case.section("simulator")

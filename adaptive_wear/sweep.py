@@ -741,23 +741,166 @@ def _names_called_from_python(modules, dispatcher_type) -> set[str]:
 
 def _prepare(case: Case, task: dict | None) -> None:
     """Before the pool forks: the first sample's geometry, stage and femoral field, and
-    numba's kernels loaded beside them in a thread, so that the forked workers inherit
-    both (issue 15). Joined before returning: no thread is running when the pool forks.
-    A first sample the case does not accept fails later, in :func:`run_sample`."""
+    numba's kernels loaded beside them, so that the forked workers inherit both (issue 15).
+
+    The parts are built in a forked child (:func:`_build_in_child`) while this process
+    loads the kernels: both are mostly Python under the GIL, and as two threads of one
+    process they took as long as one after the other. Where the child cannot be forked
+    (no fork, one CPU, another thread running) a loader thread runs beside the build here,
+    as before. Nothing is left running when this returns. A first sample the case does not
+    accept fails later, in :func:`run_sample`."""
     # every module with kernels a cycle calls, imported before the loader looks for them
     import adaptive_wear.cycle  # noqa: F401
     import adaptive_wear.run  # noqa: F401
 
+    sample_case = None
+    if task is not None:
+        try:
+            sample_case = with_overrides(case, task["overrides"])
+        except Exception:  # noqa: BLE001 - the sample records its own error
+            sample_case = None
+    # only a first build is forked: parts this process holds already may have been used by
+    # cycles, whose scratch on the field (wall_kernel's buffers and their views) would not
+    # survive a pickle as views
+    fresh = sample_case is not None and geometry_key(sample_case) not in _GEOMETRY_CACHE
+    child = _build_in_child(sample_case) if fresh else None
+    if child is not None:
+        preload_kernels()
+        if _receive_parts(sample_case, *child):
+            return
+        # the child sent nothing (it failed or died): build here, as below
     loader = threading.Thread(target=preload_kernels, name="sweep-preload", daemon=True)
     loader.start()
     try:
-        if task is not None:
-            _, _, fld = shared_parts(with_overrides(case, task["overrides"]))
+        if sample_case is not None:
+            _, _, fld = shared_parts(sample_case)
             _kernel_tables(fld)
     except Exception:  # noqa: BLE001 - the sample records its own error
         pass
     finally:
         loader.join()
+
+
+#: :func:`_prepare` builds the first sample's parts in a forked child while this process
+#: loads the kernels (True), or here beside a loader thread (False, session 6's way).
+BUILD_IN_CHILD = True
+
+
+def _build_in_child(sample_case: Case):
+    """Fork a child that builds ``sample_case``'s geometry, stage and field (and the
+    kernels' field tables) and sends them back pickled (arrays exactly, shared references
+    kept); returns (process, read end of the pipe), or None where it cannot fork (as
+    :func:`_fork`)."""
+    if (
+        not BUILD_IN_CHILD
+        or START_METHOD != "fork"
+        or (os.cpu_count() or 1) < 2
+        or threading.active_count() > 1
+    ):
+        return None
+    import multiprocessing
+
+    ctx = multiprocessing.get_context("fork")
+    recv, send = ctx.Pipe(duplex=False)
+
+    def work() -> None:
+
+        recv.close()
+        payload = b""
+        try:
+            # a new field, not one this process's cycles used (cycle.femoral_field keeps the
+            # femurs it cast): the same values, without the cycles' scratch on it
+            import adaptive_wear.cycle as cycle
+
+            cycle._FIELDS.clear()
+            clear_worker_cache()
+            geometry, stage, fld = shared_parts(sample_case)
+            _kernel_tables(fld)
+            # the insert's vertex normals and areas every cycle's foundation reads (cached
+            # properties of the mesh, np.add.at sums): here beside the kernel load rather
+            # than in the first sample
+            stage.mesh.vertex_normals, stage.mesh.vertex_areas  # noqa: B018
+            cached = _FIELD_CACHE[(geometry_key(sample_case), *_flexion_range(sample_case))]
+            # and the resampled profile (which imports scipy.interpolate to fit it, 0.3 s
+            # CPU) with the flexion range read from it: the parent's first sample's too
+            from adaptive_wear.cycle import step_inputs_cache
+
+            caches = (list(_FLEXION_CACHE.items()), step_inputs_cache())
+            payload = _dumps_keeping_read_only((geometry, stage, cached, fld, caches))
+        except BaseException:  # noqa: BLE001 - the parent builds them itself
+            payload = b""
+        finally:
+            send.send_bytes(payload)
+            send.close()
+
+    try:
+        child = ctx.Process(target=work, name="sweep-first-build", daemon=True)
+        child.start()
+    except Exception:  # noqa: BLE001 - build here instead
+        recv.close()
+        send.close()
+        return None
+    send.close()
+    return child, recv
+
+
+def _read_only(array: np.ndarray) -> np.ndarray:
+    array.setflags(write=False)
+    return array
+
+
+def _dumps_keeping_read_only(obj) -> bytes:
+    """``pickle.dumps(obj)`` with every read-only array coming back read-only (a plain
+    pickle gives writeable copies). The flag is part of what the compiled kernels are
+    specialised on (numba types a read-only array apart), so the parts must come back as
+    they were built: with writeable copies a first cycle compiled new specialisations and
+    its rows moved in the last digits."""
+    import io
+    import pickle
+
+    class Pickler(pickle.Pickler):
+        def reducer_override(self, o):
+            if type(o) is np.ndarray and not o.flags.writeable:
+                return _read_only, (np.array(o, order="K"),)
+            return NotImplemented
+
+    buf = io.BytesIO()
+    Pickler(buf, protocol=pickle.HIGHEST_PROTOCOL).dump(obj)
+    return buf.getvalue()
+
+
+def _receive_parts(sample_case: Case, child, recv) -> bool:
+    """Put what :func:`_build_in_child`'s child sent into this process's caches, as if
+    :func:`shared_parts` had built it here (this thread's field copy with its kernel
+    tables included); False if the child sent nothing (it failed or died)."""
+    import pickle
+
+    try:
+        payload = recv.recv_bytes()
+    except (EOFError, OSError):
+        payload = b""
+    finally:
+        recv.close()
+        child.join()
+    if not payload:
+        return False
+    geometry, stage, cached, fld, (flexion, steps) = pickle.loads(payload)
+    from adaptive_wear.cycle import add_step_inputs_cache
+
+    add_step_inputs_cache(steps)
+    with _CACHE_LOCK:
+        for key, value in flexion:
+            _FLEXION_CACHE.setdefault(key, value)
+    gkey = geometry_key(sample_case)
+    fkey = (gkey, *_flexion_range(sample_case))
+    with _CACHE_LOCK:
+        _lru_put(_GEOMETRY_CACHE, gkey, (geometry, stage))
+        _lru_put(_FIELD_CACHE, fkey, cached)
+        CACHE_STATS["geometry_builds"] += 1
+        CACHE_STATS["field_builds"] += 1
+    mine = _THREAD_FIELDS.__dict__.setdefault("fields", OrderedDict())
+    _lru_put(mine, fkey, (cached, fld))
+    return True
 
 
 def _kernel_tables(fld) -> None:
@@ -792,6 +935,116 @@ def _warm_imports(plots: bool) -> threading.Thread | None:
     thread = threading.Thread(target=work, name="sweep-warm-imports", daemon=True)
     thread.start()
     return thread
+
+
+#: A one-cycle study draws its histogram and tornado plot in a process forked before its
+#: samples (:class:`_Figures`: True), or imports the writers in a thread beside the
+#: samples and draws them here at the end (False, session 7's way).
+FIGURES_IN_CHILD = True
+
+
+class _Figures:
+    """A process forked before a study's samples start that imports the figure writers
+    (matplotlib: 1-2 CPU s) while the samples run, then draws the study's histogram and,
+    in a child of its own, its tornado plot at the end (issue 15, session 8).
+
+    An import thread in this process ran under this process's GIL, beside the samples'
+    Python between their compiled calls; its own process takes that off the samples. The
+    figures' files are announced to this process's write observers (the job manifest)
+    before they are drawn; the inherited observers are dropped in the child, which would
+    write the manifest as it was at the fork. If the child fails, :meth:`draw` says so and
+    the caller draws them itself.
+    """
+
+    def __init__(self, process, conn):
+        self.process, self.conn = process, conn
+
+    @classmethod
+    def start(cls, plots: bool) -> _Figures | None:
+        """The figure process, or None (no plots, no fork, one CPU, another thread)."""
+        if (
+            not plots
+            or not FIGURES_IN_CHILD
+            or START_METHOD != "fork"
+            or (os.cpu_count() or 1) < 2
+            or threading.active_count() > 1
+        ):
+            return None
+        import multiprocessing
+
+        ctx = multiprocessing.get_context("fork")
+        mine, theirs = ctx.Pipe()
+        try:
+            process = ctx.Process(
+                target=_serve_figures, args=(theirs, mine), name="sweep-figures", daemon=True
+            )
+            process.start()
+        except Exception:  # noqa: BLE001 - draw here at the end instead
+            mine.close()
+            theirs.close()
+            return None
+        theirs.close()
+        return cls(process, mine)
+
+    def draw(self, histogram: tuple, tornado: tuple) -> bool:
+        """Draw ``plot_histogram(*histogram)`` and ``plot_tornado(*tornado)`` (each a path
+        and a dict of keywords) in the figure process; True once both are written."""
+        from adaptive_wear.writers.atomic import notify_written
+
+        for path, _ in (histogram, tornado):
+            notify_written(Path(path))  # listed before it appears, as an atomic write does
+        try:
+            self.conn.send((histogram, tornado))
+            ok = self.conn.recv() == "ok"
+        except (EOFError, OSError):
+            ok = False
+        self.close()
+        return ok
+
+    def close(self) -> None:
+        """End the figure process (it exits when its pipe closes)."""
+        try:
+            self.conn.close()
+        except OSError:
+            pass
+        self.process.join(timeout=10.0)
+        if self.process.is_alive():
+            self.process.terminate()
+            self.process.join()
+
+
+def _serve_figures(conn, parent_end) -> None:
+    """The figure process of :class:`_Figures`."""
+    parent_end.close()
+    from adaptive_wear.writers import atomic
+
+    for fn in list(atomic._observers):
+        atomic.remove_write_observer(fn)
+    try:
+        from adaptive_wear.writers import plot_histogram, plot_tornado
+    except Exception:  # noqa: BLE001 - the parent draws them (EOF on its pipe)
+        return
+    try:
+        job = conn.recv()
+    except (EOFError, OSError):
+        return
+    (h_path, h_kw), (t_path, t_kw) = job
+    try:
+        pid = os.fork()  # the two figures at once: the study's last serial seconds
+        if pid == 0:
+            code = 1
+            try:
+                plot_tornado(t_path, **t_kw)
+                code = 0
+            finally:
+                os._exit(code)
+        plot_histogram(h_path, **h_kw)
+        _, status = os.waitpid(pid, 0)
+        if os.waitstatus_to_exitcode(status) != 0:
+            plot_tornado(t_path, **t_kw)
+        conn.send("ok")
+    except Exception as e:  # noqa: BLE001 - the parent draws them itself
+        conn.send(("error", _error_text(e)))
 
 
 def _run_pool(tasks, case, workers: int, on_record, started=None):
@@ -1173,13 +1426,19 @@ def _run_sweep(plan, out, executor, scheduler, t0, *, workers, resume, retry_fai
     # with a forking pool the bar (tqdm starts a monitor thread) and the import thread are
     # started once the workers exist
     pool = scheduler is None and min(int(workers or os.cpu_count() or 1), len(tasks)) > 1
-    bar = None if pool else _progress(plan.samples, skipped)
+    # an in-process one-cycle study starts its bar (tqdm's monitor thread) after _prepare,
+    # which forks the first build only while no other thread runs
+    late_bar = not pool and scheduler is None and plan.mode == "cycle" and bool(tasks)
+    bar = None if pool or late_bar else _progress(plan.samples, skipped)
     warm: list = []
+    plots = bool(case.section("output")["plots"])
+    figures: list = []  # the figure process of a one-cycle study (_Figures), if any
 
     def started() -> None:
         nonlocal bar
         bar = _progress(plan.samples, len(done))
-        warm.append(_warm_imports(bool(case.section("output")["plots"])))
+        if not figures:
+            warm.append(_warm_imports(plots))
 
     failed_now = [0]
 
@@ -1209,9 +1468,15 @@ def _run_sweep(plan, out, executor, scheduler, t0, *, workers, resume, retry_fai
             if n_workers == 1:
                 if tasks and plan.mode == "cycle" and (os.cpu_count() or 1) > 1:
                     # the writers' imports beside the samples, on the core this study
-                    # leaves idle (the compiled kernels run without the GIL); not in run
-                    # mode, whose samples import the writers themselves
-                    warm.append(_warm_imports(bool(case.section("output")["plots"])))
+                    # leaves idle: in a figure process (before the bar's thread starts),
+                    # else in a thread (the compiled kernels run without the GIL); not in
+                    # run mode, whose samples import the writers themselves
+                    figures.append(_Figures.start(plots))
+                    if figures[-1] is None:
+                        figures.clear()
+                        warm.append(_warm_imports(plots))
+                if late_bar:
+                    bar = _progress(plan.samples, skipped)
                 _run_inprocess(tasks, case, on_record)
             elif tasks and shared:
                 # the tables the kernels build on the field at their first call were built
@@ -1221,12 +1486,18 @@ def _run_sweep(plan, out, executor, scheduler, t0, *, workers, resume, retry_fai
                 _run_inprocess(tasks[:first], case, on_record)
                 rest = tasks[first:]
                 if rest and PARENT_COMPUTES:
+                    # forked before the pool's children: no thread of ours runs yet
+                    figures.extend(f for f in [_Figures.start(plots)] if f is not None)
                     _run_shared(rest, case, min(n_workers, len(rest) + 1), on_record,
                                 started=started)  # fmt: skip
                 elif rest:
                     _run_pool(rest, case, min(n_workers, len(rest)), on_record, started=started)
             elif tasks:
                 _run_pool(tasks, case, n_workers, on_record, started=started)
+    except BaseException:
+        for f in figures:
+            f.close()
+        raise
     finally:
         journal.close()
         if bar is not None:
@@ -1237,7 +1508,11 @@ def _run_sweep(plan, out, executor, scheduler, t0, *, workers, resume, retry_fai
             thread.join()  # concurrent first imports of one module can deadlock
     records = [done[i] for i in range(plan.samples)]
     rows = sweep_rows(plan, records)
-    summary = write_outputs(plan, rows, out, law=law)
+    try:
+        summary = write_outputs(plan, rows, out, law=law, figures=figures[0] if figures else None)
+    finally:
+        for f in figures:
+            f.close()  # ended already unless write_outputs raised
     summary.update(
         {
             "backend": backend,
@@ -1346,8 +1621,14 @@ def _column(rows, key) -> np.ndarray:
     return np.array([np.nan if r.get(key) is None else float(r[key]) for r in rows], float)
 
 
-def write_outputs(plan: SweepPlan, rows: list[dict], out: Path, *, law: str) -> dict:
-    """sweep.csv, summary.csv, sensitivity.csv and the plots; returns the summary dict."""
+def write_outputs(
+    plan: SweepPlan, rows: list[dict], out: Path, *, law: str, figures: _Figures | None = None
+) -> dict:
+    """sweep.csv, summary.csv, sensitivity.csv and the plots; returns the summary dict.
+
+    figures : a :class:`_Figures` process to draw the plots in (else, or if it fails,
+        they are drawn here, the tornado plot in a forked child); it is ended either way
+    """
     from adaptive_wear.writers import write_csv
 
     write_csv(out / "sweep.csv", rows)
@@ -1382,25 +1663,35 @@ def write_outputs(plan: SweepPlan, rows: list[dict], out: Path, *, law: str) -> 
     law_col = f"{law}_mm3_per_Mc"
     plots = []
     if plan.case.section("output")["plots"] and ok_rows and law_col in ok_rows[0]:
-        from adaptive_wear.writers import plot_histogram, plot_tornado
-
-        def tornado() -> None:
-            plot_tornado(
-                out / "tornado.png",
-                names=plan.keys,
-                correlations=[sens[law][k] for k in plan.keys],
-                title=f"{plan.case.name}: inputs vs {law} wear rate (Spearman)",
-            )
-
-        child = _fork(tornado)  # the two plots at once: the study's last serial seconds
-        plot_histogram(
+        histogram = (
             out / "histogram.png",
-            values=_column(ok_rows, law_col),
-            label=f"{law} wear rate ({RATE_UNITS})",
-            title=f"{plan.case.name}: {law} wear rate",
+            {
+                "values": _column(ok_rows, law_col),
+                "label": f"{law} wear rate ({RATE_UNITS})",
+                "title": f"{plan.case.name}: {law} wear rate",
+            },
         )
-        _join(child, tornado, [out / "tornado.png"])
+        tornado_args = (
+            out / "tornado.png",
+            {
+                "names": plan.keys,
+                "correlations": [sens[law][k] for k in plan.keys],
+                "title": f"{plan.case.name}: inputs vs {law} wear rate (Spearman)",
+            },
+        )
+        drawn, figures = figures is not None and figures.draw(histogram, tornado_args), None
+        if not drawn:
+            from adaptive_wear.writers import plot_histogram, plot_tornado
+
+            def tornado() -> None:
+                plot_tornado(tornado_args[0], **tornado_args[1])
+
+            child = _fork(tornado)  # the two plots at once: the study's last serial seconds
+            plot_histogram(histogram[0], **histogram[1])
+            _join(child, tornado, [out / "tornado.png"])
         plots = ["histogram.png", "tornado.png"]
+    if figures is not None:
+        figures.close()
     failed = [r for r in rows if r["status"] != "ok"]
     return {
         "case": plan.case.name,

@@ -85,6 +85,9 @@ def test_prepare_builds_the_kernels_field_tables(plan):
 
 @pytest.mark.skipif((os.cpu_count() or 1) < 2, reason="one CPU: nothing runs beside")
 def test_in_process_cycle_study_imports_the_writers_beside_its_samples(plan, tmp_path, monkeypatch):
+    # the import thread, where the figures are not drawn in a process of their own
+    # (session 8's figure process: tests/test_sweep_figures.py)
+    monkeypatch.setattr(sweep, "FIGURES_IN_CHILD", False)
     calls = []
     real = sweep._warm_imports
 

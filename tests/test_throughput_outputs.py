@@ -194,6 +194,9 @@ def test_sweep_plots_drawn_at_once_are_the_serial_ones_and_in_the_manifest(
     if threading.active_count() > 1:
         names = [t.name for t in threading.enumerate() if t is not threading.current_thread()]
         pytest.skip(f"threads left by earlier tests in this process: {names}")
+    # the figures drawn by this process (the tornado plot in _fork's child), not in the
+    # figure process forked before the samples (tests/test_sweep_figures.py)
+    monkeypatch.setattr(sweep, "FIGURES_IN_CHILD", False)
     forked = []
     real_fork = sweep._fork
     monkeypatch.setattr(sweep, "_fork", lambda work: forked.append(real_fork(work)) or forked[-1])
