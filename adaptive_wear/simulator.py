@@ -37,7 +37,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from adaptive_wear import contact_kernel, friction_kernel, solver_kernel, step_kernel
+from adaptive_wear import contact_kernel, contact_model, friction_kernel, solver_kernel, step_kernel
 from adaptive_wear import ligaments as _ligaments
 from adaptive_wear.errors import ConvergenceError
 from adaptive_wear.foundation import (
@@ -96,6 +96,14 @@ FRICTION_START_LOAD_CHANGE = 0.3
 #: A recovery attempt gives up after this many iterations without a better residual (the
 #: first attempt of a step always runs the full max_iterations, as before).
 PATIENCE = 12
+#: Force control starts each step (but the first) from the equilibrium of a model of the
+#: contact at the linearised and friction start (``CycleSolver._contact_start``, one
+#: contact evaluation on the last step's band, no band search): at most this many Newton
+#: iterations on it, stopping once its residual is below CONTACT_START_TOLERANCE of the
+#: load (a start, not the solution; 1e-4 and 1e-6 gave the same counts within 1 %).
+CONTACT_START = True
+CONTACT_START_ITERATIONS = 8
+CONTACT_START_TOLERANCE = 1e-5
 
 
 @dataclass(frozen=True)
@@ -710,6 +718,8 @@ class CycleSolver:
         self._candidates_pose = None
         self._converged = None  # the last step solve_step returned (see _tangent_guess)
         self._tangent_miss = None
+        self._last_band = None
+        self.contact_start_evaluations = 0  # contact evaluations made by _contact_start
         self._lever_mm = float(
             np.linalg.norm(foundation.positions - self.origin_T, axis=1).max(initial=0.0)
         )
@@ -1462,6 +1472,7 @@ class CycleSolver:
         iterations = np.zeros(n, dtype=int)
         rotating = beta0 is not None
         self._last_contact = None  # the last accepted solve's contact: _remember_contact
+        self._last_band = None  # (step, NodeSet) of the last accepted solve: _contact_start
         beta = np.zeros(n)
         slip = np.zeros(n, dtype=bool)
         limit = self._backside_limits(inputs)
@@ -1476,8 +1487,11 @@ class CycleSolver:
             q_prev = _prescribed_pose(step_inputs, n - 1)
             q_prev[free] = q[free]
             # settle the first step twice so its friction sees the converged previous pose
-            for _ in range(2):
-                q = self._friction_start(q, step_inputs, 0, q_prev)
+            for settle in range(2):
+                if settle == 0:
+                    q = self._seated_start(q, q_prev, step_inputs)
+                else:
+                    q = self._friction_start(q, step_inputs, 0, q_prev)
                 try:
                     q, _, _, st, _, _, nodes = self.solve_step(q, q_prev, step_inputs, 0)
                     self._remember_contact(0, q, q_prev, st, nodes)
@@ -1539,6 +1553,7 @@ class CycleSolver:
             miss = self._tangent_miss
             if miss is not None and miss[0] == step - 1 and miss[2] is inputs:
                 guess[free] += MISS_CARRIED * miss[1][free]
+            guess = self._contact_start(guess, inputs, step, prev)
         elif step >= 3:
             # quadratic extrapolation of the free coordinates
             guess[free] = (
@@ -1563,12 +1578,123 @@ class CycleSolver:
             except ConvergenceError:
                 return self._subdivided(prev, inputs, step, first)
 
+    def _seated_start(self, q, q_prev, inputs):
+        """Start of step 0's first settle (force control with friction): the femur seated
+        with AP and IE held at ``q``'s, then :meth:`_friction_start` about that seat.
+
+        The first settle starts with no contact: from the approach (``_approach``) the
+        first Newton step of the full problem went to the AP step limit (its stiffness is
+        that of a few touching nodes) and the iterates wandered in AP for about 13
+        evaluations (issue 15, session 7: 17-18 of the step's 26 at 10k nodes). Seated
+        first (a displacement-control-like solve of the stiff coordinates, 5-6
+        evaluations), the seat's contact is known; the friction start then models the
+        released AP and IE about it (its pressures held, the friction exact, plus the
+        seat's residual in the released coordinates) and the settle takes 3. The settle
+        solved afterwards is the same problem with the same tolerance: only its start
+        changes. Returns ``q`` when there is nothing to seat or the seat fails."""
+        s = self.setup
+        free = self.free
+        held = [d for d in free if d not in (AP, IE)]
+        if s.friction == 0 or s.control != "force" or len(held) == len(free):
+            return q
+        converged = self._converged
+        self._set_free(held)
+        try:
+            seat, _, _, st, force, moment, nodes = self.solve_step(q, q_prev, inputs, 0)
+        except ConvergenceError:
+            return q
+        finally:
+            self._set_free(free)
+        self._remember_contact(0, seat, q_prev, st, nodes)
+        # the seat's residual (unbalanced in AP and IE), from its contact force and moment
+        b = _motion_basis(seat, s.medial_sign)
+        offset = b.T @ np.concatenate([force, moment]) + self._applied(seat, inputs, 0)[0]
+        out = self._friction_start(seat, inputs, 0, q_prev, offset)
+        self._last_contact, self._converged = None, converged
+        return out
+
+    def _contact_start(self, guess, inputs, step, q_from):
+        """Refine the start ``guess`` of ``step`` (force control) for the contact's change.
+
+        The contact is evaluated once at ``guess`` over the band of the step before (kept
+        by ``_remember_contact``: no band search), and the step's start moved to the
+        equilibrium of ``contact_model``'s model of it: each band node's depth linear in
+        the femur's motion from ``guess``, the pressure law, friction (slipping from
+        ``q_from``), motion basis and applied loads exact. The smooth predictors miss by
+        the contact set's change over the step, which the model follows node by node
+        (issue 15, session 8: with it a 10k demo_force cycle took about as many
+        evaluations as demo's). On the numpy reference path the depths and normals are
+        ``Foundation.penetration``'s (the kernel's agree to 1e-14), the model the same
+        compiled one, so that both paths take the same iterations. Returns ``guess`` where
+        it does not apply (displacement control, no friction, ligaments, numba not
+        installed, no band of the step before) or the model's step was not finite. The
+        equilibrium solved afterwards is the same; only its start changes."""
+        s = self.setup
+        band = self._last_band
+        if (
+            not CONTACT_START
+            or band is None
+            or band[0] != step - 1
+            or s.friction == 0
+            or s.control != "force"
+            or s.ligaments is not None
+            or not contact_kernel.AVAILABLE
+        ):
+            return guess
+        nodes = band[1]
+        fd = self.foundation
+        ms = s.medial_sign
+        rot, org = pose_transform(guess, self.origin_T, ms)
+        prev = pose_transform(q_from, self.origin_T, ms)
+        eps = self._step_constants(inputs, step)[0]
+        self.contact_start_evaluations += 1
+        if contact_kernel.enabled():
+            d = contact_kernel.loads(fd, rot, org, nodes, prev, s.friction, eps)[2]
+            nu = contact_model.kernel_normals(fd, rot, len(d))
+            if nu is None:
+                return guess
+        else:
+            d, nu = fd.penetration(rot, org, nodes)
+            d = np.where(np.isfinite(d), d, -1.0)  # off the field: out of contact
+        jac = np.empty((len(d), 6))
+        contact_model.jacobian(nodes.positions, nodes.normals, d, nu, org, jac)
+        q = np.array(guess, dtype=float)
+        load = max(float(inputs.axial_force_N[step]), 1.0)
+        status = contact_model.solve(
+            q,
+            self._free_i64,
+            nodes.positions,
+            nodes.normals,
+            nodes.areas,
+            nodes.thickness,
+            d,
+            jac,
+            float(fd.modulus),
+            fd.law == "log",
+            rot,
+            org,
+            prev[0],
+            prev[1],
+            self.origin_T,
+            float(ms),
+            float(s.friction),
+            eps,
+            self._applied_parameters(),
+            self._loads_row(inputs, step),
+            STEP_LIMIT[self.free],
+            self._residual_scale,
+            CONTACT_START_TOLERANCE * load,
+            CONTACT_START_ITERATIONS,
+        )
+        return guess if status == 2 else q
+
     def _remember_contact(self, step, q, q_from, st, nodes) -> None:
         """Keep the contact of the accepted ``step`` (pose q, friction from ``q_from``) for
         the next step's friction start: positions, normals (m, 3) and pressure x area (m,)
         of its m nodes in contact."""
         if self.setup.friction == 0 or self.setup.control != "force":
             return  # _friction_start does not use it (displacement control: 10-15 ms a cycle)
+        self._last_band = (step, nodes)  # _contact_start's band
         if contact_kernel.enabled():
             # one compiled gather (the same copies and products as the masks below)
             k = len(st.pressure)
@@ -1615,7 +1741,7 @@ class CycleSolver:
         k[3:, :3] += _skew(gen[:3])
         return gen, k
 
-    def _friction_start(self, guess, inputs, step, q_from):
+    def _friction_start(self, guess, inputs, step, q_from, offset=None):
         """Refine the start ``guess`` of ``step`` (force control) for the friction.
 
         The linearised start carries the friction of the step before, whose direction is
@@ -1632,7 +1758,9 @@ class CycleSolver:
         before (q_from = q1), or this step solved against another previous pose (step 0
         settling against the end of the cycle). It costs no contact evaluation: one pass
         over the nodes in contact per model iteration (compiled: ``friction_kernel``). The
-        equilibrium solved afterwards is the same; only its start changes.
+        equilibrium solved afterwards is the same; only its start changes. ``offset`` (6,):
+        the last solve's residual where it was not an equilibrium of these free coordinates
+        (``_seated_start``: AP and IE were held), added to the model's (None: zero).
         """
         ref = self._last_contact
         conv = self._converged
@@ -1672,6 +1800,8 @@ class CycleSolver:
                         self._applied(q1, inputs, r_step),
                     )
                     dg = a_now[0] - a_before[0]
+            if offset is not None:
+                dg = dg + offset
             out = np.empty(6)
             ok = friction_kernel.start_step(
                 out,
@@ -1713,6 +1843,8 @@ class CycleSolver:
         g0 = k_n @ d - b.T @ old
         if r_step != step:
             g0 += self._applied(q1, inputs, step)[0] - self._applied(q1, inputs, r_step)[0]
+        if offset is not None:
+            g0 += offset
         k_ff = k_n[np.ix_(free, free)]
         g0_f, q1_f, b_f = g0[free], q1[free], b[:, free]
         limit = STEP_LIMIT[free]
