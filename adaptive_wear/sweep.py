@@ -24,8 +24,10 @@ Pipeline
    range), so a study that does not vary geometry builds them once per worker.
 4. :func:`run_sweep`: local processes (``--workers``, default ``os.cpu_count()``; one
    worker runs in-process) or a Dask cluster (``--scheduler ADDRESS``). Before a
-   one-cycle study's first sample this process builds its geometry, stage and field while
-   a thread loads numba's cached kernels (:func:`_prepare`); on Linux it then forks
+   one-cycle study's first sample a forked child builds its geometry, stage and field and
+   sends them back while this process loads numba's cached kernels (:func:`_prepare`); on
+   Linux it then forks a figure process (:class:`_Figures`: matplotlib imported there while
+   the samples run, the histogram and tornado plot drawn there at the end) and
    ``workers - 1`` children, which inherit the imports, the geometry and the kernels, and
    computes samples itself beside them (:func:`_run_shared`). Each thread of a process
    gets its own copy of a cached field (the kernels keep scratch arrays on it), so a
