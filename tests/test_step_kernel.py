@@ -173,48 +173,52 @@ def _same_step(a, b):
     np.testing.assert_array_equal(b[6].index, nodes.index)
 
 
-def test_pressed_start_patience_and_iteration_limit_equal_the_python_loop(monkeypatch, statuses):
-    """The rare exits one step at a time: a start pressed 3 mm into the insert (singular
-    and non-finite stiffnesses: the fallback directions, the difference stiffness; no
-    convergence within the iterations), patience used up at a tolerance below
-    round-off (BREAK) and an iteration limit of 1 (END): the same result or the same error
-    either way."""
+def test_rare_exits_equal_the_python_loop(monkeypatch, statuses):
+    """The rare exits one step at a time, each the same result or the same error either way:
+    a start turned far off (the cycle's angles in degrees read as radians, tens of degrees)
+    and lifted 3 mm (singular and non-finite stiffnesses: the fallback directions and the
+    difference stiffness; no convergence within the iterations: END), a start 20 mm above
+    the insert (an empty band: the approach), patience used up at a tolerance below
+    round-off (BREAK) and an iteration limit of 1 (END)."""
     from dataclasses import replace
 
     model, fd = _demo_solver()
     inputs = model.inputs
     solver = CycleSolver(fd, origin_T=model.origin_T, setup=model.setup)
-    poses = solver.run(inputs).pose
+    degrees = solver.run(inputs).pose
+    poses = degrees.copy()
+    poses[:, :3] = np.radians(degrees[:, :3])
     statuses.clear()
     step = 12
-    pressed = poses[step].copy()
-    pressed[SI] += 3.0
 
     def fresh(setup=model.setup):
         return CycleSolver(fd, origin_T=model.origin_T, setup=setup)
 
-    a, b = _step_both(
-        monkeypatch, lambda: fresh().solve_step(pressed, poses[step - 1], inputs, step)
-    )
-    _same_step(a, b)
+    def both(start, setup=model.setup, patience=None):
+        def solve():
+            return fresh(setup).solve_step(start, poses[step - 1], inputs, step, patience=patience)
+
+        a, b = _step_both(monkeypatch, solve)
+        _same_step(a, b)
+        return a
+
+    turned = degrees[step].copy()
+    turned[SI] += 3.0
+    assert isinstance(both(turned), ConvergenceError)
     for code in (step_kernel.FALLBACK, step_kernel.END):
         assert statuses.get(code, 0) > 0, code
     statuses.clear()
-    strict = replace(model.setup, tolerance=1e-300)
+    off = poses[step].copy()
+    off[SI] += 20.0
+    assert len(fresh()._candidates(off).index) == 0
+    both(off)
+    assert statuses.get(step_kernel.APPROACH, 0) > 0
+    statuses.clear()
     guess = 2.0 * poses[step - 1] - poses[step - 2]
-    a, b = _step_both(
-        monkeypatch,
-        lambda: fresh(strict).solve_step(guess, poses[step - 1], inputs, step, patience=2),
-    )
-    assert isinstance(a, ConvergenceError)
-    _same_step(a, b)
+    assert isinstance(both(guess, replace(model.setup, tolerance=1e-300), 2), ConvergenceError)
     assert statuses.get(step_kernel.BREAK, 0) == 1
     statuses.clear()
-    short = replace(model.setup, max_iterations=1)
-    a, b = _step_both(
-        monkeypatch, lambda: fresh(short).solve_step(guess, poses[step - 1], inputs, step)
-    )
-    _same_step(a, b)
+    both(guess, replace(model.setup, max_iterations=1))
     assert statuses.get(step_kernel.END, 0) == 1
 
 
