@@ -850,13 +850,14 @@ def run_study(
     helper = None
     try:
         if n_workers == 1:
+            discard_figure_helper()  # one worker or nothing to run: drawn here, if at all
             for i in todo:
                 finished(i, run_case(*jobs[i]))
         else:
             # forked before this process imports the cycle's modules (about a second on
             # one core, the other idle): the helper imports matplotlib meanwhile and draws
             # the figures at the end (issue 15)
-            helper = FigureHelper.start()
+            helper = _early_helper() or FigureHelper.start()
             from adaptive_wear.sweep import geometry_key
 
             geometry = {i: geometry_key(loaded[i]) for i in todo}
@@ -1744,6 +1745,36 @@ def _helper_loop(conn) -> None:
         conn.close()
 
 
+#: the figure helper forked by :func:`start_figure_helper` for this process's next study
+_EARLY_HELPER: list = []
+
+
+def start_figure_helper() -> None:
+    """Fork the figure helper now, for the next :func:`run_study` of this process (the
+    command line calls it before it imports the case schema and the cycle's modules, about
+    a second on one core: the helper imports matplotlib on the other). A study that runs
+    its cases on more than one worker takes it; one that does not discards it; the caller
+    discards it when no study took it (:func:`discard_figure_helper`)."""
+    if not _EARLY_HELPER:
+        helper = FigureHelper.start()
+        if helper is not None:
+            _EARLY_HELPER.append(helper)
+
+
+def _early_helper() -> FigureHelper | None:
+    return _EARLY_HELPER.pop() if _EARLY_HELPER else None
+
+
+def discard_figure_helper() -> None:
+    """End the helper of :func:`start_figure_helper` if no study took it (at once: it may
+    still be importing, and it has written nothing)."""
+    while _EARLY_HELPER:
+        helper = _EARLY_HELPER.pop()
+        helper.proc.terminate()
+        helper.proc.join()
+        helper.conn.close()
+
+
 class FigureHelper:
     """A process forked at the start of a parallel study to draw its figures (issue 15).
 
@@ -1767,9 +1798,14 @@ class FigureHelper:
 
     @classmethod
     def start(cls) -> FigureHelper | None:
-        from adaptive_wear.sweep import START_METHOD
-
-        if START_METHOD != "fork" or (os.cpu_count() or 1) < 2:
+        # sweep.START_METHOD, without importing sweep before it is loaded (it imports the
+        # case schema: most of the start-up the helper is forked to run beside)
+        sweep = sys.modules.get("adaptive_wear.sweep")
+        if sweep is not None:
+            method = sweep.START_METHOD
+        else:
+            method = "fork" if sys.platform.startswith("linux") else "spawn"
+        if method != "fork" or (os.cpu_count() or 1) < 2:
             return None
         import multiprocessing
 

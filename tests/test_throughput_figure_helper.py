@@ -278,3 +278,37 @@ def test_a_study_drawn_by_the_helper_writes_what_one_drawn_here_writes(tmp_path,
     # the report embeds the three figures the helper drew
     report = (result.folder / "report.html").read_text()
     assert report.count("data:image/png;base64,") == 3
+
+
+def test_the_command_line_forks_the_helper_before_the_case_schema_and_ends_it(tmp_path):
+    """``adaptive-wear corroborate``: the helper is forked before the parser imports the
+    case schema (a fresh interpreter: the schema is not imported when it forks), taken by
+    a study on two workers, and ended on bad input and on a one-worker study (no process
+    left behind, the command exits)."""
+    import subprocess
+    import textwrap
+
+    library = Path(__file__).resolve().parents[1] / "cases" / "library"
+    script = textwrap.dedent(f"""
+        import multiprocessing, sys
+        from adaptive_wear import cli, corroborate as co
+        seen = []
+        real = co.FigureHelper.start.__func__
+        def start(cls):
+            seen.append("adaptive_wear.case" in sys.modules)
+            return real(cls)
+        co.FigureHelper.start = classmethod(start)
+        co.run_case = lambda *a, **k: co.CaseResult(case="x", path=a[0], status="failed: fake")
+        rc_bad = cli.main(["corroborate", {str(tmp_path / "missing")!r}])
+        left_bad = len(multiprocessing.active_children())
+        rc_one = cli.main(["corroborate", {str(library)!r}, "--out", {str(tmp_path / "one")!r},
+                           "--workers", "1", "--law", "aab"])
+        left_one = len(multiprocessing.active_children())
+        print(rc_bad, left_bad, rc_one, left_one, seen, co._EARLY_HELPER)
+    """)
+    out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
+                         timeout=300, check=True).stdout.split("\n")[-2]  # fmt: skip
+    # bad input: exit 2, the helper forked before the schema's import (the first command
+    # of the interpreter) and ended; one worker: the command line's helper discarded by the
+    # study (every fake case failed: exit 1); no helper left over either time
+    assert out == "2 0 1 0 [False, True] []"
