@@ -767,7 +767,13 @@ def _prepare(case: Case, task: dict | None) -> None:
     fresh = sample_case is not None and geometry_key(sample_case) not in _GEOMETRY_CACHE
     child = _build_in_child(sample_case) if fresh else None
     if child is not None:
-        preload_kernels()
+        try:
+            preload_kernels()
+        except BaseException:  # Ctrl-C: no child left behind
+            child[1].close()
+            child[0].terminate()
+            child[0].join()
+            raise
         if _receive_parts(sample_case, *child):
             return
         # the child sent nothing (it failed or died): build here, as below
@@ -806,7 +812,9 @@ def _build_in_child(sample_case: Case):
     recv, send = ctx.Pipe(duplex=False)
 
     def work() -> None:
+        import signal
 
+        signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle
         recv.close()
         payload = b""
         try:
@@ -832,8 +840,11 @@ def _build_in_child(sample_case: Case):
         except BaseException:  # noqa: BLE001 - the parent builds them itself
             payload = b""
         finally:
-            send.send_bytes(payload)
-            send.close()
+            try:
+                send.send_bytes(payload)
+                send.close()
+            except OSError:  # the parent stopped waiting
+                pass
 
     try:
         child = ctx.Process(target=work, name="sweep-first-build", daemon=True)
@@ -1017,6 +1028,9 @@ class _Figures:
 
 def _serve_figures(conn, parent_end) -> None:
     """The figure process of :class:`_Figures`."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's: it ends us
     parent_end.close()
     from adaptive_wear.writers import atomic
 
@@ -1046,7 +1060,10 @@ def _serve_figures(conn, parent_end) -> None:
             plot_tornado(t_path, **t_kw)
         conn.send("ok")
     except Exception as e:  # noqa: BLE001 - the parent draws them itself
-        conn.send(("error", _error_text(e)))
+        try:
+            conn.send(("error", _error_text(e)))
+        except OSError:  # the parent stopped waiting
+            pass
 
 
 def _run_pool(tasks, case, workers: int, on_record, started=None):
