@@ -507,7 +507,13 @@ def _corroborate_helper(argv) -> bool:
         return False
     from adaptive_wear.corroborate import start_figure_helper
 
-    start_figure_helper()
+    out = None  # --out D or --out=D (a rerun into a folder with cached results: no helper)
+    for k, a in enumerate(args):
+        if a == "--out" and k + 1 < len(args):
+            out = args[k + 1]
+        elif a.startswith("--out="):
+            out = a.split("=", 1)[1]
+    start_figure_helper(out)
     return True
 
 

@@ -109,7 +109,7 @@ def corroborate(args) -> int:
     if workers is None or workers > 1:
         # before the case schema's and the cycle's imports (issue 15): the helper that
         # draws the study's figures imports matplotlib meanwhile, on the other core
-        start_figure_helper()
+        start_figure_helper(args.out)
     try:
         result = api.corroborate(
             args.cases,

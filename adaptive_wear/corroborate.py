@@ -1749,12 +1749,23 @@ def _helper_loop(conn) -> None:
 _EARLY_HELPER: list = []
 
 
-def start_figure_helper() -> None:
+def start_figure_helper(out: os.PathLike | str | None = None) -> None:
     """Fork the figure helper now, for the next :func:`run_study` of this process (the
     command line calls it before it imports the case schema and the cycle's modules, about
     a second on one core: the helper imports matplotlib on the other). A study that runs
     its cases on more than one worker takes it; one that does not discards it; the caller
-    discards it when no study took it (:func:`discard_figure_helper`)."""
+    discards it when no study took it (:func:`discard_figure_helper`).
+
+    out : the study's output folder; when it already holds cached case results (a rerun,
+    most likely with every case cached and no figure to draw) no helper is forked here:
+    its imports would be spent for nothing (run_study forks one if cases are left to run
+    on several workers)."""
+    cache = (Path(out) if out is not None else DEFAULT_OUT) / CACHE_FOLDER
+    try:
+        if any(cache.iterdir()):
+            return
+    except OSError:
+        pass  # no cache: a first study in this folder
     if not _EARLY_HELPER:
         helper = FigureHelper.start()
         if helper is not None:

@@ -312,3 +312,14 @@ def test_the_command_line_forks_the_helper_before_the_case_schema_and_ends_it(tm
     # of the interpreter) and ended; one worker: the command line's helper discarded by the
     # study (every fake case failed: exit 1); no helper left over either time
     assert out == "2 0 1 0 [False, True] []"
+
+
+def test_no_early_helper_for_a_folder_with_cached_results(tmp_path):
+    (tmp_path / ".cache" / "cases").mkdir(parents=True)
+    co.start_figure_helper(tmp_path)  # an empty cache: a first study, forked
+    assert len(co._EARLY_HELPER) == 1
+    co.discard_figure_helper()
+    assert co._EARLY_HELPER == []
+    (tmp_path / ".cache" / "cases" / "0123.json").write_text("{}")
+    co.start_figure_helper(tmp_path)  # a rerun: its imports would be spent for nothing
+    assert co._EARLY_HELPER == []
