@@ -12,7 +12,7 @@ import math
 import os
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import matplotlib
 import numpy as np
@@ -24,7 +24,10 @@ from matplotlib.transforms import ScaledTranslation
 from matplotlib.tri import Triangulation
 
 from adaptive_wear.writers.atomic import atomic_path
-from meshing.surface import TriMesh
+
+if TYPE_CHECKING:  # annotations only: meshing imports numba and scipy (issue 15: the
+    # figure helper imports this module before anything else of the cycle's)
+    from meshing.surface import TriMesh
 
 __all__ = [
     "plot_history",

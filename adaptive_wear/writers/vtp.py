@@ -11,12 +11,16 @@ from __future__ import annotations
 import os
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from adaptive_wear.writers.atomic import atomic_path
-from meshing.surface import TriMesh
+
+if TYPE_CHECKING:  # imported where a mesh is read: meshing imports numba and scipy, and
+    # ``adaptive_wear.writers`` imports this module (issue 15: corroborate's figure helper
+    # imports the writers before anything of the cycle's)
+    from meshing.surface import TriMesh
 
 __all__ = ["write_vtp", "read_vtp", "save_xml"]
 
@@ -124,6 +128,8 @@ def read_vtp(path: str | os.PathLike) -> tuple[TriMesh, dict[str, np.ndarray], d
     if poly.n_cells and not poly.is_all_triangles:
         raise ValueError(f"{path}: the surface has cells that are not triangles")
     faces = poly.regular_faces if poly.n_cells else np.zeros((0, 3), dtype=np.int64)
+    from meshing.surface import TriMesh
+
     mesh = TriMesh(vertices=np.array(poly.points, dtype=np.float64), faces=np.array(faces))
     point_data = {name: np.array(poly.point_data[name]) for name in poly.point_data.keys()}
     field_data: dict[str, Any] = {}

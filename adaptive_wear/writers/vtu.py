@@ -16,13 +16,16 @@ from __future__ import annotations
 import os
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from adaptive_wear.writers.atomic import atomic_path
 from adaptive_wear.writers.vtp import add_arrays, save_xml
-from meshing.surface import TriMesh
+
+if TYPE_CHECKING:  # imported where a mesh is read (as in vtp.py: meshing imports numba
+    # and scipy, and ``adaptive_wear.writers`` imports this module)
+    from meshing.surface import TriMesh
 
 __all__ = ["write_vtu", "read_vtu", "UTF8_SUFFIX"]
 
@@ -91,6 +94,8 @@ def read_vtu(path: str | os.PathLike) -> tuple[TriMesh, dict[str, np.ndarray], d
         raise ValueError(f"{path}: the surface has cells that are not triangles: {sorted(kinds)}")
     tri = [block.data for block in m.cells if block.type == "triangle"]
     faces = np.concatenate(tri) if tri else np.zeros((0, 3), dtype=np.int64)
+    from meshing.surface import TriMesh
+
     mesh = TriMesh(vertices=np.array(m.points, dtype=np.float64), faces=np.array(faces))
     point_data = {name: np.array(v) for name, v in m.point_data.items()}
     field_data: dict[str, Any] = {}
