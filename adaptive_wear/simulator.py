@@ -720,6 +720,11 @@ class CycleSolver:
         self._tangent_miss = None
         self._last_band = None
         self.contact_start_evaluations = 0  # contact evaluations made by _contact_start
+        # every contact evaluation of this solver: _evaluate's, the compiled step loop's
+        # (step_kernel counts its own) and the contact starts' (benchmarks read it: an
+        # instrumented _evaluate would switch the compiled loop off)
+        self.evaluations = 0
+        self._loop_state = None  # the compiled loop's integer state of its last call
         self._lever_mm = float(
             np.linalg.norm(foundation.positions - self.origin_T, axis=1).max(initial=0.0)
         )
@@ -759,6 +764,7 @@ class CycleSolver:
         that small carries proportionally less than full friction), and its derivative
         with respect to the pose is part of the stiffness.
         """
+        self.evaluations += 1
         mu = self.setup.friction
         if contact_kernel.enabled():
             # the same sums node by node in compiled loops (contact_kernel); the pose, its
@@ -1014,7 +1020,12 @@ class CycleSolver:
         nodes = self._candidates(q)
         if compiled and self._loop_ready():
             # the whole loop compiled (step_kernel), back here only for its rare branches
-            done, out = self._compiled_loop(q, prev, nodes, inputs, step, load, patience)
+            try:
+                done, out = self._compiled_loop(q, prev, nodes, inputs, step, load, patience)
+            finally:
+                if self._loop_state is not None:
+                    self.evaluations += int(self._loop_state[step_kernel.I_EVALS])
+                    self._loop_state = None
             if done:
                 return out
             return self._step_end(prev, inputs, step, load, *out)
@@ -1191,7 +1202,7 @@ class CycleSolver:
         s = self.setup
         free, scale = self._free_i64, self._residual_scale
         limit = STEP_LIMIT[free]
-        ist = np.zeros(sk.N_INT, dtype=np.int64)
+        ist = self._loop_state = np.zeros(sk.N_INT, dtype=np.int64)
         fst = np.zeros(sk.N_FLOAT)
         ist[sk.I_PATIENCE] = -1 if patience is None else patience
         ist[sk.I_MAX] = s.max_iterations
@@ -1648,6 +1659,7 @@ class CycleSolver:
         prev = pose_transform(q_from, self.origin_T, ms)
         eps = self._step_constants(inputs, step)[0]
         self.contact_start_evaluations += 1
+        self.evaluations += 1
         if contact_kernel.enabled():
             d = contact_kernel.loads(fd, rot, org, nodes, prev, s.friction, eps)[2]
             nu = contact_model.kernel_normals(fd, rot, len(d))

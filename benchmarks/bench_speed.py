@@ -71,11 +71,19 @@ solver_cpu_s = []
 evaluations = [0]
 run, evaluate = simulator.CycleSolver.run, simulator.CycleSolver._evaluate
 
+# a tree with the compiled step loop counts its own evaluations (CycleSolver.evaluations:
+# the loop's, _evaluate's and the contact starts'); an instrumented _evaluate would switch
+# that loop off, so only older trees count through it
+own_count = hasattr(simulator.CycleSolver, "_loop_ready")
+
 def timed_run(self, *a, **k):
     t, c = time.perf_counter(), time.process_time()
+    before = self.evaluations if own_count else 0
     out = run(self, *a, **k)
     solver_s.append(time.perf_counter() - t)
     solver_cpu_s.append(time.process_time() - c)
+    if own_count:
+        evaluations[0] += self.evaluations - before
     return out
 
 def counted(self, *a, **k):
@@ -83,7 +91,8 @@ def counted(self, *a, **k):
     return evaluate(self, *a, **k)
 
 simulator.CycleSolver.run = timed_run
-simulator.CycleSolver._evaluate = counted
+if not own_count:
+    simulator.CycleSolver._evaluate = counted
 edge = {"geometry.insert.edge_length_mm": float(sys.argv[2])}
 case = with_overrides(load_case(sys.argv[1]), edge)
 geometry = build_geometry(case)
