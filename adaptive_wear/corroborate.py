@@ -624,13 +624,13 @@ def code_version() -> str:
     ``.csv`` and ``.json`` file, by relative path and content) and of the versions of the
     numerical dependencies: any edit of the code invalidates every cached result."""
     from importlib import metadata
-
-    import adaptive_wear
-    import meshing
+    from importlib.util import find_spec
 
     h = hashlib.sha256()
-    for pkg in (adaptive_wear, meshing):
-        root = Path(pkg.__file__).resolve().parent
+    for name in ("adaptive_wear", "meshing"):
+        # the package's folder without importing it: meshing's import (numba, scipy) took
+        # a second in corroborate's figure helper, forked before anything imported it
+        root = Path(find_spec(name).origin).resolve().parent
         files = sorted(
             f
             for f in root.rglob("*")
@@ -639,7 +639,7 @@ def code_version() -> str:
             and f.is_file()
         )
         for f in files:
-            h.update(f"{pkg.__name__}/{f.relative_to(root).as_posix()}\0".encode())
+            h.update(f"{name}/{f.relative_to(root).as_posix()}\0".encode())
             h.update(hashlib.sha256(f.read_bytes()).digest())
     for dist in _DEPENDENCIES:
         try:
@@ -1704,6 +1704,8 @@ def _helper_loop(conn) -> None:
     try:
         import adaptive_wear.writers.plots  # noqa: F401
         import adaptive_wear.writers.report  # noqa: F401
+
+        code_version()  # draw_once's stamps: computed once, for the children forked later
     except Exception:  # noqa: BLE001 - drawing imports them again and reports
         pass
     early: list = []  # (child, figures) drawing in forked children, not yet answered
