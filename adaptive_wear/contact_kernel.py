@@ -49,7 +49,7 @@ import os
 
 import numpy as np
 
-from adaptive_wear import numpy_atan2
+from adaptive_wear import kernel_cache, numpy_atan2
 
 try:  # pragma: no cover - depends on the environment
     if os.environ.get("ADAPTIVE_WEAR_NUMBA", "1") == "0":
@@ -84,6 +84,16 @@ def _njit_vec(fn):
     if numba is None:
         return fn
     return numba.njit(cache=True, fastmath=False, nogil=True, error_model="numpy")(fn)
+
+
+def _cache_probe():  # pragma: no cover - never called: its dispatcher names the cache folder
+    return 0
+
+
+if numba is not None:
+    # before any kernel of the package loads from numba's cache: a cached caller whose
+    # callee's file changed would run the old callee (kernel_cache)
+    kernel_cache.check(_njit(_cache_probe))
 
 
 if numba is not None:
