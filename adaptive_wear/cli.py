@@ -486,35 +486,11 @@ def main(argv=None) -> int:
     previous = None
     with _contextlib.suppress(ValueError):  # only the main thread may set handlers
         previous = signal.signal(signal.SIGTERM, _on_sigterm)
-    helper = _corroborate_helper(argv)
     try:
         return _main(argv)
     finally:
-        if helper:  # not taken by a study (bad input, --help, nothing to run)
-            from adaptive_wear.corroborate import discard_figure_helper
-
-            discard_figure_helper()
         if previous is not None:
             signal.signal(signal.SIGTERM, previous)
-
-
-def _corroborate_helper(argv) -> bool:
-    """Fork ``corroborate``'s figure helper before the parser imports the case schema
-    (issue 15: about a second of imports on one core; the helper imports matplotlib on
-    the other meanwhile, :func:`adaptive_wear.corroborate.start_figure_helper`)."""
-    args = list(sys.argv[1:] if argv is None else argv)
-    if not args or args[0] != "corroborate" or {"-h", "--help"} & set(args):
-        return False
-    from adaptive_wear.corroborate import start_figure_helper
-
-    out = None  # --out D or --out=D (a rerun into a folder with cached results: no helper)
-    for k, a in enumerate(args):
-        if a == "--out" and k + 1 < len(args):
-            out = args[k + 1]
-        elif a.startswith("--out="):
-            out = a.split("=", 1)[1]
-    start_figure_helper(out)
-    return True
 
 
 @_contextlib.contextmanager

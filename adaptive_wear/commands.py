@@ -98,7 +98,7 @@ def corroborate(args) -> int:
     stderr, then the study's summary; 0 when every case ran for every law, 1 when any case
     or law failed (the study still completes and writes everything; the failures are the
     last lines printed)."""
-    from adaptive_wear.corroborate import discard_figure_helper, print_study, start_figure_helper
+    from adaptive_wear.corroborate import print_study
     from adaptive_wear.errors import InputError
 
     workers = getattr(args, "workers", None)
@@ -106,24 +106,17 @@ def corroborate(args) -> int:
     if workers is not None and workers < 1:
         raise InputError(f"corroborate: --workers must be >= 1, got {workers}")
     long_term = bool(getattr(args, "run", False))
-    if workers is None or workers > 1:
-        # before the case schema's and the cycle's imports (issue 15): the helper that
-        # draws the study's figures imports matplotlib meanwhile, on the other core
-        start_figure_helper(args.out)
-    try:
-        result = api.corroborate(
-            args.cases,
-            out=args.out,
-            laws=args.law,
-            workers=workers,
-            long_term=long_term,
-            holdout=list(getattr(args, "holdout", None) or ()),
-            force=bool(getattr(args, "force", False)),
-            progress=True,
-            case_meshes=bool(getattr(args, "case_meshes", False)),
-        )
-    finally:
-        discard_figure_helper()  # not taken by the study (bad input, nothing to run)
+    result = api.corroborate(
+        args.cases,
+        out=args.out,
+        laws=args.law,
+        workers=workers,
+        long_term=long_term,
+        holdout=list(getattr(args, "holdout", None) or ()),
+        force=bool(getattr(args, "force", False)),
+        progress=True,
+        case_meshes=bool(getattr(args, "case_meshes", False)),
+    )
     return print_study(result.study, long_term=long_term)
 
 

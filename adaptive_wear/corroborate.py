@@ -847,55 +847,36 @@ def run_study(
         _progress(progress, done, len(jobs), result)
 
     warm = None
-    helper = None
-    try:
-        if n_workers == 1:
-            discard_figure_helper()  # one worker or nothing to run: drawn here, if at all
-            for i in todo:
-                finished(i, run_case(*jobs[i]))
-        else:
-            # forked before this process imports the cycle's modules (about a second on
-            # one core, the other idle): the helper imports matplotlib meanwhile and draws
-            # the figures at the end (issue 15)
-            helper = _early_helper() or FigureHelper.start()
-            from adaptive_wear.sweep import geometry_key
+    if n_workers == 1:
+        for i in todo:
+            finished(i, run_case(*jobs[i]))
+    else:
+        from adaptive_wear.sweep import geometry_key
 
-            geometry = {i: geometry_key(loaded[i]) for i in todo}
-            cost = {i: _expected_cost(loaded[i], long_term) for i in todo}
-            warm = _run_pinned(
-                jobs, todo, geometry, n_workers, finished, cost=cost, warm_imports=helper is None
-            )
-        if warm is not None:
-            warm.join()
-        cases = [r for r in results if r is not None]
-        early = []
-        if helper is not None:
-            # drawn by the helper while this process computes the statistics (0.3 s, one
-            # core idle otherwise)
-            early = [_pressure_figure(folder, cases)]
-            if not helper.submit(early, early=True):
-                early = []
-        analysis = analyse(cases, laws, holdout=held, resamples=int(resamples), seed=int(seed))
-        rows = corroboration_rows(cases, laws, holdout=held, loo=analysis.loo)
-        study = Study(
-            cases=cases,
-            laws=laws,
-            table=analysis.table,
-            rows=rows,
-            out=folder,
-            runtime_s=time.perf_counter() - t0,
-            workers=n_workers,
-            influence=analysis.influence,
-            holdout=analysis.holdout,
-            holdout_names=held,
-            points=analysis.points,
-            resamples=int(resamples),
-            seed=int(seed),
-        )
-        write_outputs(study, helper=helper, early=early)
-    finally:
-        if helper is not None:
-            helper.close()
+        geometry = {i: geometry_key(loaded[i]) for i in todo}
+        cost = {i: _expected_cost(loaded[i], long_term) for i in todo}
+        warm = _run_pinned(jobs, todo, geometry, n_workers, finished, cost=cost)
+    if warm is not None:
+        warm.join()
+    cases = [r for r in results if r is not None]
+    analysis = analyse(cases, laws, holdout=held, resamples=int(resamples), seed=int(seed))
+    rows = corroboration_rows(cases, laws, holdout=held, loo=analysis.loo)
+    study = Study(
+        cases=cases,
+        laws=laws,
+        table=analysis.table,
+        rows=rows,
+        out=folder,
+        runtime_s=time.perf_counter() - t0,
+        workers=n_workers,
+        influence=analysis.influence,
+        holdout=analysis.holdout,
+        holdout_names=held,
+        points=analysis.points,
+        resamples=int(resamples),
+        seed=int(seed),
+    )
+    write_outputs(study)
     return study
 
 
@@ -965,7 +946,7 @@ def _start_worker(ctx):
     return proc, parent
 
 
-def _run_pinned(jobs, todo, geometry, n_workers, finished, cost=None, warm_imports=True):
+def _run_pinned(jobs, todo, geometry, n_workers, finished, cost=None):
     """Run the cases ``todo`` on ``n_workers`` processes, one case in flight per worker,
     each worker given its next case by :func:`next_case` (a shared pool cannot say which
     worker takes a case: both workers built most of the library's 4 geometries). Plain
@@ -974,8 +955,7 @@ def _run_pinned(jobs, todo, geometry, n_workers, finished, cost=None, warm_impor
     geometry nobody holds (the builds come first, the study ends with short cases), and
     builds a geometry another worker holds only when :func:`worth_sharing` says it ends
     the study sooner, else it waits (and gets a case when every worker is free again).
-    Returns the thread importing the figures' modules (started once the workers exist;
-    None with ``warm_imports=False``: a :class:`FigureHelper` draws them)."""
+    Returns the thread importing the figures' modules (started once the workers exist)."""
     import multiprocessing
     from multiprocessing.connection import wait
 
@@ -1036,8 +1016,7 @@ def _run_pinned(jobs, todo, geometry, n_workers, finished, cost=None, warm_impor
     try:
         for w in range(n_workers):
             give(w)
-        # matplotlib for the figures while the workers compute
-        warm = _warm_imports(bool(warm_imports))
+        warm = _warm_imports(True)  # matplotlib for the figures while the workers compute
         while running:
             ready = wait([workers[w][1] for w in running])
             for w in [v for v in running if workers[v][1] in ready]:
@@ -1488,25 +1467,7 @@ def _suffix(material: str) -> str:
     return "_" + "".join(ch if ch.isalnum() else "_" for ch in material.lower()).strip("_")
 
 
-def _pressure_figure(folder: Path, cases: Sequence[CaseResult]) -> tuple[Path, str, dict]:
-    """(path, plotter, draw_once's keywords) of measured_vs_pressure.png: it needs the
-    cases only, not the statistics."""
-    points = [
-        [c.case, c.ok, c.measured, c.sd, c.mean_pressure_MPa] for c in cases
-    ]  # what plot_measured_vs_pressure draws, for draw_once's digest
-    return (
-        folder / "measured_vs_pressure.png",
-        "plot_measured_vs_pressure",
-        {"digest_of": {"points": points}, "cases": list(cases)},
-    )
-
-
-def write_outputs(
-    study: Study, *, helper: FigureHelper | None = None, early: Sequence = ()
-) -> None:
-    """Write the study's tables, figures, corroboration.json and report.html. helper :
-    a :class:`FigureHelper` that draws the figures (else this process draws them); early :
-    figures already given to it (:func:`_pressure_figure`, sent before the statistics)."""
+def write_outputs(study: Study) -> None:
     from adaptive_wear.writers import write_csv, write_json_atomic
 
     folder = study.out
@@ -1589,12 +1550,17 @@ def write_outputs(
                     },
                 )
             )
-    figures.append(_pressure_figure(folder, study.cases))
-    # the figures the helper was given before the statistics (early) are not sent again
-    sent = {Path(f[0]) for f in early}
-    drawing = helper is not None and helper.submit([f for f in figures if Path(f[0]) not in sent])
-    if not drawing:
-        draw_figures(figures)
+    pressure_points = [
+        [c.case, c.ok, c.measured, c.sd, c.mean_pressure_MPa] for c in study.cases
+    ]  # what plot_measured_vs_pressure draws, for draw_once's digest
+    figures.append(
+        (
+            folder / "measured_vs_pressure.png",
+            "plot_measured_vs_pressure",
+            {"digest_of": {"points": pressure_points}, "cases": study.cases},
+        )
+    )
+    draw_figures(figures)
     write_json_atomic(
         folder / "corroboration.json",
         {
@@ -1624,11 +1590,8 @@ def write_outputs(
             "runtime_s": study.runtime_s,
         },
     )
-    if drawing and not helper.wait():
-        draw_figures(figures)  # the helper failed: drawn here, where errors are reported
     from adaptive_wear.writers.report import write_report  # issue 14: report.html
 
-    # after the figures: the report lists the folder's files
     write_report(folder, job="corroborate", inputs=[c.path for c in study.cases])
 
 
@@ -1668,207 +1631,18 @@ def draw_figures(figures: Sequence[tuple[Path, str, Mapping]]) -> None:
     if child.exitcode != 0:
         _draw_list(rest)
         return
+    from adaptive_wear.writers.atomic import notify_written
+
     # the child's atomic writes were seen by the child's observers only (the manifest)
-    _notify_figures(rest)
+    for path, _, _ in rest:
+        path = Path(path)
+        for written in (path, path.parent / PLOT_STAMPS / f"{path.name}.json"):
+            if written.exists():
+                notify_written(written)
 
 
 #: digests of the figures drawn into a study folder (draw_once)
 PLOT_STAMPS = Path(".cache") / "plots"
-
-
-def _notify_figures(figures, *, written: bool = True) -> None:
-    """Tell this process's write observers (the job manifest) of the figures and their
-    stamps another process wrote (``written``: those that exist) or is about to write for
-    it."""
-    from adaptive_wear.writers.atomic import notify_written
-
-    for path, _, _ in figures:
-        path = Path(path)
-        for file in (path, path.parent / PLOT_STAMPS / f"{path.name}.json"):
-            if not written or file.exists():
-                notify_written(file)
-
-
-def _helper_loop(conn) -> None:
-    """The figure helper's process: import the figures' modules, then draw the figures
-    received and answer "ok" or the failure, one answer per list; None or EOF ends it.
-    A list sent as ``("early", figures)`` is drawn in a forked child (the helper stays free
-    for the next list) and answered with the next ordinary list (:func:`draw_figures`),
-    which the parent always sends after it. Its writes reach no observer: the parent lists
-    the figures before sending them."""
-    import multiprocessing
-
-    from adaptive_wear.writers.atomic import clear_write_observers
-
-    clear_write_observers()
-    try:
-        import adaptive_wear.writers.plots  # noqa: F401
-        import adaptive_wear.writers.report  # noqa: F401
-
-        code_version()  # draw_once's stamps: computed once, for the children forked later
-    except Exception:  # noqa: BLE001 - drawing imports them again and reports
-        pass
-    early: list = []  # (child, figures) drawing in forked children, not yet answered
-    try:
-        while True:
-            message = conn.recv()
-            if message is None:
-                return
-            if isinstance(message, tuple) and message[0] == "early":
-                child = multiprocessing.get_context("fork").Process(
-                    target=_draw_list, args=(message[1],)
-                )
-                child.start()
-                early.append((child, message[1]))
-                continue
-            jobs = [*((None, f) for _, f in early), (None, message)]
-            answers = []
-            for k, (_, figures) in enumerate(jobs):
-                try:
-                    if k < len(early):
-                        child = early[k][0]
-                        child.join()
-                        if child.exitcode != 0:
-                            _draw_list(figures)  # here, where the error is reported
-                    else:
-                        draw_figures(figures)
-                except BaseException as e:  # noqa: BLE001 - the parent draws them itself
-                    answers.append(("failed", _failed(e)))
-                else:
-                    answers.append(("ok", ""))
-            early = []
-            for answer in answers:
-                conn.send(answer)
-    except (EOFError, OSError, KeyboardInterrupt):
-        return
-    finally:
-        for child, _ in early:
-            child.join()
-        conn.close()
-
-
-#: the figure helper forked by :func:`start_figure_helper` for this process's next study
-_EARLY_HELPER: list = []
-
-
-def start_figure_helper(out: os.PathLike | str | None = None) -> None:
-    """Fork the figure helper now, for the next :func:`run_study` of this process (the
-    command line calls it before it imports the case schema and the cycle's modules, about
-    a second on one core: the helper imports matplotlib on the other). A study that runs
-    its cases on more than one worker takes it; one that does not discards it; the caller
-    discards it when no study took it (:func:`discard_figure_helper`).
-
-    out : the study's output folder; when it already holds cached case results (a rerun,
-    most likely with every case cached and no figure to draw) no helper is forked here:
-    its imports would be spent for nothing (run_study forks one if cases are left to run
-    on several workers)."""
-    cache = (Path(out) if out is not None else DEFAULT_OUT) / CACHE_FOLDER
-    try:
-        if any(cache.iterdir()):
-            return
-    except OSError:
-        pass  # no cache: a first study in this folder
-    if not _EARLY_HELPER:
-        helper = FigureHelper.start()
-        if helper is not None:
-            _EARLY_HELPER.append(helper)
-
-
-def _early_helper() -> FigureHelper | None:
-    return _EARLY_HELPER.pop() if _EARLY_HELPER else None
-
-
-def discard_figure_helper() -> None:
-    """End the helper of :func:`start_figure_helper` if no study took it (at once: it may
-    still be importing, and it has written nothing)."""
-    while _EARLY_HELPER:
-        helper = _EARLY_HELPER.pop()
-        helper.proc.terminate()
-        helper.proc.join()
-        helper.conn.close()
-
-
-class FigureHelper:
-    """A process forked at the start of a parallel study to draw its figures (issue 15).
-
-    Forked before the parent imports the cycle's modules, it imports matplotlib while the
-    parent imports them (one core was idle then), instead of a thread of the parent's
-    importing it beside the two workers later. At the end it draws the figures as
-    :func:`draw_figures` does (forking its own children) while the parent writes
-    corroboration.json; the pressure figure, which needs no statistics, is sent as soon
-    as the last case has ended and drawn in a child of the helper while the parent
-    computes the statistics (:func:`run_study`). The parent's observers (the job
-    manifest) are told of the figure files before they are sent (listed before they
-    appear, as an atomic write of the parent's would list them); the helper's own copies
-    of them are removed (they would write the manifest as it was at the fork). Where
-    fork is unavailable, or on one core, there is no helper (:meth:`start` returns None);
-    if it fails, the parent draws the figures.
-    """
-
-    def __init__(self, proc, conn):
-        self.proc, self.conn = proc, conn
-        self.pending = 0  # lists of figures sent and not yet answered
-
-    @classmethod
-    def start(cls) -> FigureHelper | None:
-        # sweep.START_METHOD, without importing sweep before it is loaded (it imports the
-        # case schema: most of the start-up the helper is forked to run beside)
-        sweep = sys.modules.get("adaptive_wear.sweep")
-        if sweep is not None:
-            method = sweep.START_METHOD
-        else:
-            method = "fork" if sys.platform.startswith("linux") else "spawn"
-        if method != "fork" or (os.cpu_count() or 1) < 2:
-            return None
-        import multiprocessing
-
-        ctx = multiprocessing.get_context("fork")
-        parent, child = ctx.Pipe()
-        # not a daemon: it forks the children that draw (daemons may not have children);
-        # close() ends it, and it ends by itself when this process's end of the pipe closes
-        proc = ctx.Process(target=_helper_loop, args=(child,), daemon=False)
-        proc.start()
-        child.close()
-        return cls(proc, parent)
-
-    def submit(self, figures, *, early: bool = False) -> bool:
-        """Send figures to draw; False when the helper is gone (draw them here). early :
-        drawn in a child of the helper at once, answered with the next list sent without
-        ``early`` (which must follow: :func:`write_outputs` sends one)."""
-        if not self.proc.is_alive():
-            return False
-        _notify_figures(figures, written=False)
-        try:
-            self.conn.send(("early", list(figures)) if early else list(figures))
-        except (OSError, ValueError):
-            return False
-        self.pending += 1
-        return True
-
-    def wait(self) -> bool:
-        """Wait for every figure submitted; True when all were drawn, False when the helper
-        failed on any (or is gone)."""
-        ok = True
-        while self.pending:
-            self.pending -= 1
-            try:
-                answer = self.conn.recv()
-            except (EOFError, OSError):
-                self.pending = 0
-                return False
-            ok &= answer[0] == "ok"
-        return ok
-
-    def close(self) -> None:
-        try:
-            self.conn.send(None)
-        except (OSError, ValueError):
-            pass
-        self.conn.close()
-        self.proc.join(timeout=5)
-        if self.proc.is_alive():
-            self.proc.terminate()
-            self.proc.join()
 
 
 def _plain(x):

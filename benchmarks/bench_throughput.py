@@ -9,7 +9,7 @@ commit with the files of the throughput work (``THROUGHPUT_FILES``) taken from
 (``8a9f35d``: before the second throughput session; ``d99eda1``: before the first, which
 knows only sweep.py, corroborate.py and run.py: give ``--files 3``; ``ddc6cac``: before
 the third; ``7822100``: before the fourth, session 6; ``aed8a9d``: before the fifth,
-session 7; ``6d7ea27``: before the sixth, session 8). Each tree first runs a 2-sample
+session 7). Each tree first runs a 2-sample
 sweep and a one-case corroborate of a virtual-ligament case that compile its numba
 kernels into the tree's cache (not timed). Then, one fresh process per figure:
 
@@ -58,8 +58,6 @@ THROUGHPUT_FILES = (
     "adaptive_wear/writers/tables.py",
     # fifth (issue 15, session 7): one fsync per atomic write (plots.py: the text renderer)
     "adaptive_wear/writers/atomic.py",
-    # sixth (issue 15, session 8): the figure helper (corroborate.py), the PNG files' zlib
-    # level (plots.py), the helper's observers (atomic.py): no new file
 )
 VARY = [
     "--vary",

@@ -39,7 +39,6 @@ __all__ = [
     "to_jsonable",
     "add_write_observer",
     "remove_write_observer",
-    "clear_write_observers",
     "rename_count",
 ]
 
@@ -62,14 +61,6 @@ def remove_write_observer(fn: Callable[[Path], None]) -> None:
     with _counter_lock:
         with contextlib.suppress(ValueError):
             _observers.remove(fn)
-
-
-def clear_write_observers() -> None:
-    """Remove every observer of this process: a forked process that writes files for its
-    parent, which lists them itself (its copies of the parent's observers, e.g. a job
-    manifest as it was at the fork, would write stale copies of the parent's state)."""
-    with _counter_lock:
-        _observers.clear()
 
 
 def rename_count() -> int:

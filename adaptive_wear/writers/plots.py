@@ -62,15 +62,6 @@ PANEL_HEAD_TOP_IN = 0.08
 #: process builds matplotlib's pyparsing grammar and each is parsed again per draw (about
 #: a tenth of the panel figure's CPU time, issue 15). The other figures keep mathtext.
 RATE_UNITS = "mm\u00b3/Mc"
-#: zlib level of the PNG files (Pillow's default is 6): the same pixels, about 5 % more
-#: bytes, and the library's 3.5 Mpixel panel figure encoded in 0.21 instead of 0.30 CPU s,
-#: the last serial step of a cold corroborate (issue 15, session 8)
-PNG_COMPRESS_LEVEL = 1
-
-
-def _png_kwargs(fmt: str) -> dict:
-    """savefig's keywords for a file format: PNG's zlib level (other formats: none)."""
-    return {"pil_kwargs": {"compress_level": PNG_COMPRESS_LEVEL}} if fmt == "png" else {}
 
 
 def _wrapped(title: str, width: int = TITLE_WIDTH) -> str:
@@ -187,7 +178,7 @@ def _save(fig: Figure, path: str | os.PathLike | None, dpi: float) -> Path | Fig
     if not fmt:
         raise ValueError(f"{path}: a figure file needs a suffix such as .png")
     with atomic_path(path, keep_suffix=True) as tmp:
-        fig.savefig(tmp, format=fmt, dpi=dpi, **_png_kwargs(fmt))
+        fig.savefig(tmp, format=fmt, dpi=dpi)
     return path
 
 
@@ -801,7 +792,7 @@ def _save_panels_split(path: Path, *, panels, title, quantity, dpi) -> Path:
         fig, _, _ = _panels_figure(panels, title, quantity)
         return _save(fig, path, dpi)
     with atomic_path(path, keep_suffix=True) as tmp:
-        imsave(tmp, joined, format="png", origin="upper", dpi=dpi, **_png_kwargs("png"))
+        imsave(tmp, joined, format="png", origin="upper", dpi=dpi)
     return path
 
 
