@@ -794,6 +794,14 @@ def _prepare(case: Case, task: dict | None) -> None:
 BUILD_IN_CHILD = True
 
 
+def _kernels_loaded() -> bool:
+    """True when this process has loaded the cycle's kernels already (an earlier study or
+    cycle in it): a child's build would have nothing to overlap and only cost its fork."""
+    from adaptive_wear import contact_kernel
+
+    return bool(getattr(contact_kernel._pose, "signatures", ()))
+
+
 def _build_in_child(sample_case: Case):
     """Fork a child that builds ``sample_case``'s geometry, stage and field (and the
     kernels' field tables) and sends them back pickled (arrays exactly, shared references
@@ -801,6 +809,7 @@ def _build_in_child(sample_case: Case):
     :func:`_fork`)."""
     if (
         not BUILD_IN_CHILD
+        or _kernels_loaded()
         or START_METHOD != "fork"
         or (os.cpu_count() or 1) < 2
         or threading.active_count() > 1

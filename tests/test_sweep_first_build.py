@@ -8,6 +8,7 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
+import numpy as np
 import pytest
 from conftest import SWEEP_VARY, coarse_demo_file
 
@@ -24,6 +25,29 @@ pytestmark = pytest.mark.skipif(
 def plan(tmp_path_factory):
     p = coarse_demo_file(tmp_path_factory.mktemp("case"), steps=40)
     return sweep.build_plan(load_case(p), vary=SWEEP_VARY, samples=4, seed=5)
+
+
+@pytest.fixture(autouse=True)
+def _kernels_not_loaded(monkeypatch):
+    """These tests drive the child build in a process whose kernels earlier tests loaded
+    (where a study forks no child: :func:`test_no_child_once_this_process_has_the_kernels`)."""
+    monkeypatch.setattr(sweep, "_kernels_loaded", lambda: False)
+
+
+def test_no_child_once_this_process_has_the_kernels(plan, monkeypatch):
+    from adaptive_wear import contact_kernel
+
+    monkeypatch.undo()  # the real check
+    _no_other_threads()
+    if not contact_kernel.AVAILABLE:
+        pytest.skip("no numba: no kernels to load")
+    sweep.preload_kernels()
+    # loaded for certain (preload_kernels loads only what numba's cache holds)
+    contact_kernel._pose(
+        np.zeros(6), np.zeros(3), 1.0, np.empty((3, 3)), np.empty(3), np.empty((6, 6))
+    )
+    assert sweep._kernels_loaded()
+    assert sweep._build_in_child(plan.case) is None
 
 
 def _no_other_threads() -> None:
