@@ -250,19 +250,32 @@ def target_rows(rows: dict, sweep, corroborate_wall_s, *, sweep_samples: int) ->
             }
         )
     if corroborate_wall_s is not None:
+        # the issue gives no old figure: here against 10 s, and on the issue's machine
+        # through the displacement 10k row's machine factor (estimated, as at 40k)
+        key = ("displacement", "10k")
+        factor = rows[key][0]["cycle_s"] / ISSUE_OLD_S[key] if key in rows else None
+        scaled = None if factor is None else corroborate_wall_s / factor
         out.append(
             {
-                "target": f"cold corroborate <= {TARGET_CORROBORATE_S:g} s (absolute)",
+                "target": f"cold corroborate <= {TARGET_CORROBORATE_S:g} s",
                 "issue_old": "-",
                 "needed": None,
                 "wall": None,
                 "cpu": None,
                 "now": f"{corroborate_wall_s:.1f} s",
-                "scaled": "-",
+                "scaled": "-" if scaled is None else f"{scaled:.1f} s (est.)",
                 "met": corroborate_wall_s <= TARGET_CORROBORATE_S,
+                "met_scaled": None if scaled is None else scaled <= TARGET_CORROBORATE_S,
             }
         )
     return out
+
+
+def _verdict(row: dict) -> str:
+    here = "yes" if row["met"] else "no"
+    if row.get("met_scaled") is None:
+        return here
+    return f"{'yes' if row['met_scaled'] else 'no'} (est.); here {here}"
 
 
 def print_targets(rows: dict, sweep, corroborate_wall_s, *, sweep_samples: int) -> None:
@@ -282,7 +295,7 @@ def print_targets(rows: dict, sweep, corroborate_wall_s, *, sweep_samples: int) 
     for r in table:
         print(
             f"| {r['target']} | {r['issue_old']} | {ratio(r['needed'])} | {ratio(r['wall'])} "
-            f"| {ratio(r['cpu'])} | {r['now']} | {r['scaled']} | {'yes' if r['met'] else 'no'} |"
+            f"| {ratio(r['cpu'])} | {r['now']} | {r['scaled']} | {_verdict(r)} |"
         )
     print(
         "old/new needed: the issue's old figure over the target; new on the issue's machine: "

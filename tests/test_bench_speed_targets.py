@@ -59,7 +59,11 @@ def test_a_target_is_met_when_old_over_new_reaches_the_issues_ratio(bench):
     f10 = table["10k force <= 0.25 s"]
     assert not f10["met"]  # the CPU ratio passes (4.93), the wall ratio does not
     assert "40k force <= 0.6 s" not in table  # no 40k force row measured
-    assert table["cold corroborate <= 10 s (absolute)"]["met"]
+    corroborate = table["cold corroborate <= 10 s"]
+    assert corroborate["met"] and corroborate["scaled"] == "3.0 s (est.)"  # 9 s / 3
+    corroborate = bench.target_rows(rows, None, 12.0, sweep_samples=16)[-1]
+    assert not corroborate["met"] and corroborate["met_scaled"]
+    assert bench._verdict(corroborate) == "yes (est.); here no"
 
 
 def test_the_sweep_target_compares_the_ratio_with_600_over_270(bench):
