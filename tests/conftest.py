@@ -184,3 +184,19 @@ def contact_probes(solver, rng, flexion_ml, pushes):
             prev = pose_transform(q_prev, solver.origin_T, solver.setup.medial_sign)
             nodes = solver.foundation.nodes(contact_kernel.band(solver.foundation, rot, org, 1.0))
             yield rot, org, prev, nodes
+
+
+def no_other_threads() -> None:
+    """Wait up to 10 s for this process to run no thread but the main one, else skip the
+    test: a sweep forks its children only then (``sweep._fork``, the first-build child and
+    the figure process), and threads that earlier tests left (a Dask cluster's) would make
+    such tests order-dependent."""
+    import threading
+    import time
+
+    deadline = time.monotonic() + 10.0
+    while threading.active_count() > 1 and time.monotonic() < deadline:
+        time.sleep(0.05)
+    if threading.active_count() > 1:
+        names = [t.name for t in threading.enumerate() if t is not threading.current_thread()]
+        pytest.skip(f"threads left by earlier tests in this process: {names}")

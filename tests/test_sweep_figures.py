@@ -14,7 +14,7 @@ import sys
 from pathlib import Path
 
 import pytest
-from conftest import SWEEP_VARY, coarse_demo_file
+from conftest import SWEEP_VARY, coarse_demo_file, no_other_threads
 
 from adaptive_wear import cli, sweep
 from adaptive_wear.case import load_case
@@ -25,20 +25,6 @@ pytestmark = pytest.mark.skipif(
 )
 
 FIGURES = ("histogram.png", "tornado.png")
-
-
-def _no_other_threads() -> None:
-    """The figure process is forked only while this process runs no other thread; threads
-    that earlier tests in this process left (a Dask cluster's) skip the test."""
-    import threading
-    import time
-
-    deadline = time.monotonic() + 10.0
-    while threading.active_count() > 1 and time.monotonic() < deadline:
-        time.sleep(0.05)
-    if threading.active_count() > 1:
-        names = [t.name for t in threading.enumerate() if t is not threading.current_thread()]
-        pytest.skip(f"threads left by earlier tests in this process: {names}")
 
 
 @pytest.fixture(scope="module")
@@ -105,7 +91,7 @@ def test_figures_drawn_in_their_own_process(case_file, drawn_here, tmp_path, wor
 def test_a_figure_process_that_fails_leaves_the_drawing_to_the_study(
     case_file, drawn_here, tmp_path, monkeypatch, capsys
 ):
-    _no_other_threads()
+    no_other_threads()
     started = []
     real = sweep._Figures.start
     monkeypatch.setattr(
@@ -130,7 +116,7 @@ def test_a_figure_process_that_fails_leaves_the_drawing_to_the_study(
 
 
 def test_no_figure_process_outlives_a_study_that_stops(case_file, tmp_path, monkeypatch):
-    _no_other_threads()
+    no_other_threads()
     started = []
     real = sweep._Figures.start
 

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import SWEEP_VARY, coarse_demo_file
+from conftest import SWEEP_VARY, coarse_demo_file, no_other_threads
 
 from adaptive_wear import sweep
 from adaptive_wear.case import load_case, with_overrides
@@ -38,7 +38,7 @@ def test_no_child_once_this_process_has_the_kernels(plan, monkeypatch):
     from adaptive_wear import contact_kernel
 
     monkeypatch.undo()  # the real check
-    _no_other_threads()
+    no_other_threads()
     if not contact_kernel.AVAILABLE:
         pytest.skip("no numba: no kernels to load")
     sweep.preload_kernels()
@@ -48,19 +48,6 @@ def test_no_child_once_this_process_has_the_kernels(plan, monkeypatch):
     )
     assert sweep._kernels_loaded()
     assert sweep._build_in_child(plan.case) is None
-
-
-def _no_other_threads() -> None:
-    """The first build is forked only while this process runs no other thread; threads
-    that earlier tests in this process left (a Dask cluster's) skip the test."""
-    import threading
-    import time
-
-    deadline = time.monotonic() + 10.0
-    while threading.active_count() > 1 and time.monotonic() < deadline:
-        time.sleep(0.05)
-    if threading.active_count() > 1:
-        pytest.skip("threads left by earlier tests in this process")
 
 
 def _task(plan, i=0):
@@ -127,7 +114,7 @@ def _geometry_builds_here(monkeypatch) -> list[int]:
 
 
 def test_child_build_gives_the_parts_this_process_would_build(plan, monkeypatch):
-    _no_other_threads()
+    no_other_threads()
     calls = _geometry_builds_here(monkeypatch)
     monkeypatch.setattr(sweep, "BUILD_IN_CHILD", False)
     sweep.clear_worker_cache()
@@ -154,7 +141,7 @@ def test_child_build_gives_the_parts_this_process_would_build(plan, monkeypatch)
 
 
 def test_a_child_that_dies_leaves_the_build_to_this_process(plan, monkeypatch):
-    _no_other_threads()
+    no_other_threads()
     parent = os.getpid()
     real = sweep.shared_parts
 
@@ -198,7 +185,7 @@ def _rows(plan, out, **kw) -> str:
 
 
 def test_rows_the_same_with_and_without_the_child_build(plan, tmp_path, monkeypatch):
-    _no_other_threads()
+    no_other_threads()
     calls = _geometry_builds_here(monkeypatch)
     child2 = _rows(plan, tmp_path / "c2", workers=2)
     child1 = _rows(plan, tmp_path / "c1", workers=1)
@@ -215,7 +202,7 @@ def test_rows_the_same_after_cycles_ran_in_this_process(plan, tmp_path, monkeypa
     caches cleared), or taken from the caches, which cycles used (their scratch on the
     field, views into wall_kernel's buffers, would not survive a pickle: only a fresh build
     is sent); the rows are the first study's bit for bit either way."""
-    _no_other_threads()
+    no_other_threads()
     calls = _geometry_builds_here(monkeypatch)
     first = _rows(plan, tmp_path / "a", workers=1)
     s = sweep.run_sweep(plan, tmp_path / "b", workers=1)  # caches kept: no child build

@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import no_other_threads
 
 from adaptive_wear import cli
 from adaptive_wear import corroborate as co
@@ -181,19 +182,10 @@ def test_panel_figure_split_falls_back_to_drawing_it_whole(tmp_path, monkeypatch
 def test_sweep_plots_drawn_at_once_are_the_serial_ones_and_in_the_manifest(
     library, tmp_path, monkeypatch, capsys
 ):
-    import threading
-    import time
 
     from adaptive_wear import sweep
 
-    # sweep._fork refuses to fork while other threads run (by design); threads that earlier
-    # tests in this process left (a Dask cluster's, e.g.) made this test order-dependent
-    deadline = time.monotonic() + 10.0
-    while threading.active_count() > 1 and time.monotonic() < deadline:
-        time.sleep(0.05)
-    if threading.active_count() > 1:
-        names = [t.name for t in threading.enumerate() if t is not threading.current_thread()]
-        pytest.skip(f"threads left by earlier tests in this process: {names}")
+    no_other_threads()  # sweep._fork refuses to fork while other threads run
     # the figures drawn by this process (the tornado plot in _fork's child), not in the
     # figure process forked before the samples (tests/test_sweep_figures.py)
     monkeypatch.setattr(sweep, "FIGURES_IN_CHILD", False)
