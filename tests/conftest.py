@@ -194,9 +194,25 @@ def no_other_threads() -> None:
     import threading
     import time
 
+    others = [t for t in threading.enumerate() if t is not threading.current_thread()]
+    if others and all(t.name.startswith("Dask-Offload") for t in others):
+        _restart_dask_offload()
     deadline = time.monotonic() + 10.0
     while threading.active_count() > 1 and time.monotonic() < deadline:
         time.sleep(0.05)
     if threading.active_count() > 1:
         names = [t.name for t in threading.enumerate() if t is not threading.current_thread()]
         pytest.skip(f"threads left by earlier tests in this process: {names}")
+
+
+def _restart_dask_offload() -> None:
+    """distributed keeps one module-level executor whose thread, once started by a Dask
+    test, lives as long as the process; swap in a fresh one (its thread starts only when
+    used: later Dask tests and workers read the module attribute) and end the old one."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    import distributed.utils as du
+
+    old = du._offload_executor
+    du._offload_executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="Dask-Offload")
+    old.shutdown(wait=True)
